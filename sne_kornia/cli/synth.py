@@ -5,8 +5,36 @@ from __future__ import annotations
 import argparse
 
 from sne_kornia.cli._args import hxw_type
-from sne_kornia.synth.scene import CONDITIONS
+from sne_kornia.synth.lighting import CONDITIONS, condition_weights
 from sne_kornia.synth.sensor import DENSIFY_MODES
+
+
+def conditions_type(text: str) -> dict[str, float]:
+    """``--conditions``: ``"day,sunset"`` (default weights renormalised) or ``"night=1,fog=1,rain=1"`` (weights).
+
+    Example:
+        >>> conditions_type("night=1,rain=1")
+        {'night': 0.5, 'rain': 0.5}
+    """
+    items = [t.strip() for t in text.split(",")]
+    try:
+        if any("=" in t for t in items):
+            pairs = [t.split("=", 1) for t in items]
+            if any(len(p) != 2 for p in pairs):
+                raise ValueError(f"write every condition as NAME=WEIGHT or none of them, got {text!r}")
+            weights = {}
+            for name, w in pairs:
+                try:
+                    weights[name.strip()] = float(w)
+                except ValueError:
+                    raise ValueError(f"the weight of condition {name.strip()!r} must be a number, got {w!r}") from None
+            return condition_weights(weights)
+        return condition_weights(items)
+    except ValueError as exc:  # argparse shows an ArgumentTypeError's own message
+        raise argparse.ArgumentTypeError(f"{exc} (e.g. --conditions day,sunset or night=1,fog=1,rain=1)") from None
+
+
+conditions_type.__name__ = "NAMES"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,6 +50,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=hxw_type(minimum=8), default=(375, 1242), help="HxW (default 375x1242, KITTI)")
     p.add_argument("--seed", type=int, default=0, help="data set seed (default 0)")
     p.add_argument("--condition", choices=CONDITIONS, default=None, help="force one lighting condition")
+    p.add_argument(
+        "--conditions",
+        type=conditions_type,
+        default=None,
+        help=f"draw each frame's lighting from these only: comma-separated names of {','.join(CONDITIONS)} "
+        "(their default weights renormalised: day 0.4, others 0.15), or NAME=WEIGHT pairs (default: all)",
+    )
     p.add_argument("--lidar", action="store_true", help="sparse LiDAR-like depth, densified (see --densify)")
     p.add_argument("--densify", choices=DENSIFY_MODES, default="box", help="filling of LiDAR depth (default box)")
     p.add_argument(
@@ -37,7 +72,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also write raw LiDAR scans as velodyne/*.bin (KITTI format; see 'sne-kornia depth lidar')",
     )
     p.add_argument("--preview", action="store_true", help="write preview.png with the first frames")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel processes (default: every usable CPU, or 1 for a data set of a few frames)",
+    )
     p.add_argument("--overwrite", action="store_true", help="allow writing into a non-empty folder")
     p.set_defaults(func=run)
 
@@ -48,7 +88,12 @@ def run(args: argparse.Namespace) -> int:
 
     # The frame settings, shared by the data set and its preview (the preview shows the data set's first frames).
     frame = dict(
-        size=args.size, condition=args.condition, lidar=args.lidar, densify=args.densify, max_range=args.max_range
+        size=args.size,
+        condition=args.condition,
+        conditions=args.conditions,
+        lidar=args.lidar,
+        densify=args.densify,
+        max_range=args.max_range,
     )
     out = generate_dataset(
         args.out,

@@ -9,6 +9,7 @@ import numpy as np
 
 from sne_kornia.synth.appearance import shade
 from sne_kornia.synth.geometry import raycast
+from sne_kornia.synth.lighting import Conditions, condition_weights
 from sne_kornia.synth.scene import CONDITIONS, SemanticClass, sample_scene
 from sne_kornia.synth.sensor import DENSIFY_MODES, lidar_scan, simulate_depth
 
@@ -27,6 +28,7 @@ def generate_frame(
     size: tuple[int, int] = (375, 1242),
     *,
     condition: str | None = None,
+    conditions: Conditions | None = None,
     lidar: bool = False,
     densify: str = "box",
     max_range: float = 65.0,
@@ -42,7 +44,11 @@ def generate_frame(
         seed: an int or a sequence of ints (e.g. ``(dataset_seed, index)``) for :func:`numpy.random.default_rng`;
             the frame is a pure function of it (and of the other arguments).
         size: image ``(H, W)``; KITTI's is ``(375, 1242)``. Intrinsics are KITTI's scaled to it.
-        condition: ``"day"``, ``"sunset"``, ``"night"``, ``"fog"``, ``"rain"`` or ``None`` (drawn from the seed).
+        condition: force ``"day"``, ``"sunset"``, ``"night"``, ``"fog"`` or ``"rain"``; ``None``: drawn from the
+            seed among ``conditions``.
+        conditions: the conditions the frame is drawn under: ``None`` (all, day most often), names (their
+            default weights renormalised) or ``{name: weight}``; see
+            :func:`~sne_kornia.synth.lighting.condition_weights`. Not together with ``condition``.
         lidar: simulate a sparse LiDAR scan densified with ``densify`` instead of a stereo-like dense map.
         densify: ``"box"``, ``"nearest"``, ``"inpaint"`` or ``"none"`` (only used with ``lidar``).
         max_range: the sensor returns nothing beyond this depth (m).
@@ -75,14 +81,15 @@ def generate_frame(
     if len(size) != 2:
         raise ValueError(f"size must be (H, W), got {size!r}")
     if condition is not None and condition not in CONDITIONS:
-        raise ValueError(f"condition must be one of {CONDITIONS} or None, got {condition!r}")
+        raise ValueError(f"condition must be one of {', '.join(CONDITIONS)} or None, got {condition!r}")
+    weights = None if conditions is None else condition_weights(conditions)
     if densify not in DENSIFY_MODES:
         raise ValueError(f"densify must be one of {DENSIFY_MODES}, got {densify!r}")
     if max_range <= 0:
         raise ValueError(f"max_range must be > 0 metres, got {max_range}")
     dt = _check_dtype(dtype)
     rng = np.random.default_rng(seed)
-    scene = sample_scene(rng, size, condition)
+    scene = sample_scene(rng, size, condition, weights)
     # Sensor settings are drawn even when given, so the rest of the frame does not depend on them.
     k_draw, holes_draw = float(rng.uniform(3e-4, 1e-3)), float(rng.uniform(0.0, 0.06))
     rays = scene.camera.rays(dt)

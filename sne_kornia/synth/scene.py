@@ -16,8 +16,28 @@ import numpy as np
 
 from sne_kornia.normals import primitives
 from sne_kornia.synth.camera import Camera, kitti_intrinsics
+from sne_kornia.synth.lighting import (
+    CONDITIONS,
+    Conditions,
+    Lighting,
+    condition_weights,
+    draw_condition,
+    sample_lighting,
+)
 
-CONDITIONS = ("day", "sunset", "night", "fog", "rain")
+# Lighting and CONDITIONS live in synth.lighting; they are re-exported here, where scenes are put together.
+__all__ = [
+    "CONDITIONS",
+    "Box",
+    "Cylinder",
+    "Lighting",
+    "Materials",
+    "Road",
+    "Scene",
+    "SemanticClass",
+    "Side",
+    "sample_scene",
+]
 
 
 class SemanticClass(IntEnum):
@@ -137,27 +157,6 @@ class Cylinder:
 
 
 @dataclass(frozen=True)
-class Lighting:
-    """Illumination and atmosphere of one frame."""
-
-    condition: str
-    sun_dir: np.ndarray  # unit vector towards the sun (world)
-    sun_color: np.ndarray
-    ambient: np.ndarray
-    sky_zenith: np.ndarray
-    sky_horizon: np.ndarray
-    fog_density: float  # 1 / m
-    fog_color: np.ndarray
-    headlights: float  # intensity of the car's own headlights (night)
-    street_lamps: float  # intensity of the pole-top lamps (night)
-    wetness: float  # 0 dry .. 1 wet road (specular glare)
-    glare: float  # veiling glare around the sun
-    noise: float  # image noise sigma
-    exposure: float
-    rain: float = 0.0  # density of rain streaks (0 none .. 1 heavy)
-
-
-@dataclass(frozen=True)
 class Materials:
     """Albedos and texture settings; sidewalks are often given the road's colour on purpose."""
 
@@ -182,10 +181,6 @@ class Scene:
     materials: Materials | None = None
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
-
-
 def _sample_side(rng: np.random.Generator, p_sidewalk: float) -> Side:
     if rng.random() < p_sidewalk:
         return Side(True, float(rng.uniform(0.10, 0.20)), float(rng.uniform(1.5, 4.0)))
@@ -206,71 +201,6 @@ def _sample_road(rng: np.random.Generator) -> Road:
         vcurve=float(rng.uniform(-1.0, 1.0) * 1e-4),
         left=left,
         right=right,
-    )
-
-
-def _sample_lighting(rng: np.random.Generator, condition: str) -> Lighting:
-    azimuth = rng.uniform(-np.pi, np.pi)
-    if condition == "day":
-        elev = rng.uniform(np.radians(25), np.radians(70))
-        sun_color = np.array([1.0, 0.97, 0.9]) * rng.uniform(2.2, 3.0)
-        ambient = np.array([0.55, 0.62, 0.75]) * rng.uniform(0.5, 0.8)
-        zenith, horizon = np.array([0.25, 0.45, 0.85]), np.array([0.7, 0.8, 0.95])
-        fog, fog_color = rng.uniform(0.001, 0.004), np.array([0.75, 0.8, 0.9])
-        head, lamps, wet, glare, noise, exposure = 0.0, 0.0, rng.uniform(0, 0.2), rng.uniform(0, 0.3), 0.01, 0.85
-    elif condition == "sunset":
-        elev = rng.uniform(np.radians(2), np.radians(12))
-        # Low sun often roughly ahead: long shadows towards the camera and glare in the image.
-        azimuth = rng.uniform(-0.8, 0.8) if rng.random() < 0.6 else azimuth
-        sun_color = np.array([1.0, 0.6, 0.3]) * rng.uniform(2.0, 3.0)
-        ambient = np.array([0.45, 0.4, 0.5]) * rng.uniform(0.3, 0.55)
-        zenith, horizon = np.array([0.25, 0.3, 0.6]), np.array([1.0, 0.6, 0.35])
-        fog, fog_color = rng.uniform(0.003, 0.008), np.array([0.9, 0.65, 0.45])
-        head, lamps, wet, glare, noise, exposure = 0.0, 0.0, rng.uniform(0, 0.4), rng.uniform(0.4, 1.0), 0.015, 0.9
-    elif condition == "night":
-        elev = rng.uniform(np.radians(20), np.radians(60))  # the moon: a weak directional light
-        sun_color = np.array([0.6, 0.7, 1.0]) * rng.uniform(0.03, 0.08)
-        ambient = np.array([0.3, 0.32, 0.4]) * rng.uniform(0.03, 0.07)
-        zenith, horizon = np.array([0.01, 0.015, 0.04]), np.array([0.05, 0.05, 0.08])
-        fog, fog_color = rng.uniform(0.005, 0.012), np.array([0.04, 0.04, 0.06])
-        head, lamps = rng.uniform(8.0, 14.0), rng.uniform(1.0, 3.0) * (rng.random() < 0.7)
-        wet, glare, noise, exposure = rng.uniform(0, 0.7), 0.0, 0.03, 1.0
-    elif condition == "fog":
-        elev = rng.uniform(np.radians(20), np.radians(60))
-        sun_color = np.array([1.0, 1.0, 1.0]) * rng.uniform(0.2, 0.6)
-        ambient = np.array([0.75, 0.77, 0.8]) * rng.uniform(0.7, 1.0)
-        zenith, horizon = np.array([0.7, 0.72, 0.75]), np.array([0.8, 0.8, 0.82])
-        fog, fog_color = rng.uniform(0.015, 0.05), np.array([0.78, 0.8, 0.82]) * rng.uniform(0.8, 1.0)
-        head, lamps, wet, glare, noise, exposure = 0.0, 0.0, rng.uniform(0.4, 1.0), 0.0, 0.02, 0.85
-    elif condition == "rain":
-        elev = rng.uniform(np.radians(20), np.radians(60))
-        sun_color = np.array([1.0, 1.0, 1.0]) * rng.uniform(0.1, 0.3)
-        ambient = np.array([0.6, 0.63, 0.68]) * rng.uniform(0.5, 0.8)
-        zenith, horizon = np.array([0.45, 0.47, 0.5]), np.array([0.62, 0.63, 0.66])
-        fog, fog_color = rng.uniform(0.006, 0.015), np.array([0.6, 0.62, 0.65])
-        head, lamps, wet, glare, noise, exposure = 0.0, 0.0, rng.uniform(0.8, 1.0), 0.0, 0.02, 0.9
-        rain = float(rng.uniform(0.4, 1.0))
-    else:
-        raise ValueError(f"condition must be one of {CONDITIONS}, got {condition!r}")
-    if condition != "rain":
-        rain = 0.0
-    sun = np.array([np.sin(azimuth) * np.cos(elev), np.sin(elev), np.cos(azimuth) * np.cos(elev)])
-    return Lighting(
-        condition=condition,
-        sun_dir=_unit(sun),
-        sun_color=sun_color,
-        ambient=ambient,
-        sky_zenith=zenith,
-        sky_horizon=horizon,
-        fog_density=float(fog),
-        fog_color=fog_color,
-        headlights=float(head),
-        street_lamps=float(lamps),
-        wetness=float(wet),
-        glare=float(glare),
-        noise=float(noise),
-        exposure=float(exposure),
-        rain=rain,
     )
 
 
@@ -415,21 +345,31 @@ def _sample_roadside(rng: np.random.Generator, road: Road) -> tuple[list[Box], l
     return boxes, poles
 
 
-def sample_scene(rng: np.random.Generator, size: tuple[int, int], condition: str | None = None) -> Scene:
+def sample_scene(
+    rng: np.random.Generator,
+    size: tuple[int, int],
+    condition: str | None = None,
+    conditions: Conditions | None = None,
+) -> Scene:
     """Draw a random scene (camera, road, objects, lighting, materials).
 
     Args:
         rng: the frame's random generator (the only source of randomness).
         size: image ``(H, W)``; intrinsics are KITTI's scaled to it.
-        condition: one of ``"day", "sunset", "night", "fog", "rain"``; ``None`` draws one (day most often).
+        condition: force one of ``"day", "sunset", "night", "fog", "rain"``; ``None`` draws one from
+            ``conditions``.
+        conditions: the conditions to draw from (see :func:`~sne_kornia.synth.lighting.condition_weights`);
+            ``None``: all, day most often. Not allowed together with ``condition``.
 
     Returns:
         The :class:`Scene`.
     """
+    if condition is not None and conditions is not None:
+        raise ValueError(f"give condition ({condition!r}) or conditions ({conditions!r}), not both")
     if condition is None:
-        condition = str(rng.choice(CONDITIONS, p=[0.4, 0.15, 0.15, 0.15, 0.15]))
+        condition = draw_condition(rng, condition_weights(conditions))
     elif condition not in CONDITIONS:
-        raise ValueError(f"condition must be one of {CONDITIONS} or None, got {condition!r}")
+        raise ValueError(f"condition must be one of {', '.join(CONDITIONS)} or None, got {condition!r}")
     camera = Camera(
         K=kitti_intrinsics(size),
         size=(int(size[0]), int(size[1])),
@@ -445,6 +385,6 @@ def sample_scene(rng: np.random.Generator, size: tuple[int, int], condition: str
         road=road,
         boxes=vehicles + roadside,
         cylinders=poles,
-        lighting=_sample_lighting(rng, condition),
+        lighting=sample_lighting(rng, condition),
         materials=_sample_materials(rng),
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,10 +24,23 @@ from sne_kornia.io import (
 )
 from sne_kornia.kitti.ground_truth import encode_kitti_gt
 from sne_kornia.synth.frame import generate_frame
+from sne_kornia.synth.lighting import Conditions, condition_weights
 
 SYNTH_VERSION = "1.0"
 META_NAME = "meta.json"
 CATEGORY = "um"
+
+
+# Below this many pixels in all (about 8 KITTI-size frames) starting worker processes costs more than it saves.
+SPAWN_WORTH_PIXELS = 8 * 375 * 1242
+
+
+def usable_cpus() -> int:
+    """The number of CPUs this process may run on (its affinity mask where the OS has one), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows: no affinity mask
+        return max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -35,6 +49,7 @@ class SynthSettings:
 
     size: tuple[int, int] = (375, 1242)
     condition: str | None = None
+    conditions: dict[str, float] | None = None  # probabilities (condition_weights); None: the defaults
     lidar: bool = False
     densify: str = "box"
     max_range: float = 65.0
@@ -45,6 +60,7 @@ class SynthSettings:
         return {
             "size": tuple(self.size),
             "condition": self.condition,
+            "conditions": self.conditions,
             "lidar": self.lidar,
             "densify": self.densify,
             "max_range": self.max_range,
@@ -164,12 +180,13 @@ def generate_dataset(
     *,
     n_test: int = 0,
     condition: str | None = None,
+    conditions: Conditions | None = None,
     lidar: bool = False,
     densify: str = "box",
     max_range: float = 65.0,
     extras: bool = False,
     scan: bool = False,
-    workers: int = 1,
+    workers: int | None = None,
     overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
@@ -185,7 +202,12 @@ def generate_dataset(
         size: image ``(H, W)``.
         seed: data set seed (``>= 0``).
         n_test: number of unlabelled ``testing/`` frames.
-        condition: force a lighting condition (``None``: drawn per frame).
+        condition: force one lighting condition (``None``: drawn per frame from ``conditions``).
+        conditions: the lighting conditions frames are drawn from, per frame from its seed: ``None`` (all of
+            :data:`~sne_kornia.synth.scene.CONDITIONS`, day most often), a sequence of names (their default
+            weights renormalised, e.g. ``("day", "sunset")``) or ``{name: weight}`` (e.g. uniform); see
+            :func:`~sne_kornia.synth.lighting.condition_weights`. Each frame's condition is recorded in
+            ``meta.json``. Not together with ``condition``.
         lidar: sparse LiDAR-like depth, densified with ``densify``.
         densify: see :func:`sne_kornia.synth.sensor.densify`.
         max_range: sensor range in metres, at most 65.534 (the 16-bit millimetre format's limit).
@@ -196,7 +218,10 @@ def generate_dataset(
             reflectance; HDL-64E-like, see :func:`sne_kornia.synth.sensor.lidar_scan`); the frame's
             ``calib/<name>.txt`` projects it (``P2 R0_rect Tr_velo_to_cam``), e.g. with ``sne-kornia depth lidar``.
             Off by default; the other files are the same either way.
-        workers: processes generating and writing frames in parallel.
+        workers: processes generating and writing frames in parallel; ``None``: every CPU this process may
+            use (:func:`usable_cpus`), or 1 when the whole data set is smaller than about
+            :data:`SPAWN_WORTH_PIXELS` pixels (a worker process takes about 2 s to start: it imports torch).
+            The files do not depend on it.
         overwrite: allow a non-empty ``out``; files of a previous synthetic data set listed in its
             ``meta.json`` are removed first, nothing else is deleted.
         progress: show a tqdm progress bar.
@@ -214,8 +239,8 @@ def generate_dataset(
         raise ValueError(f"n_test must be an integer >= 0, got {n_test!r}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers is not None and (int(workers) != workers or workers < 1):
+        raise ValueError(f"workers must be None (all usable CPUs) or an integer >= 1, got {workers!r}")
     if not 0 < max_range <= DEPTH_U16_MAX_M:
         raise ValueError(
             f"max_range must be in (0, {DEPTH_U16_MAX_M}] m: depth_u16 stores millimetres in 16 bits; got {max_range}"
@@ -226,14 +251,27 @@ def generate_dataset(
         if not overwrite:
             raise ValueError(f"output folder {out} is not empty; choose another or pass overwrite (--overwrite)")
         _remove_previous(out)
+    if condition is not None and conditions is not None:
+        raise ValueError(f"give condition ({condition!r}) or conditions ({conditions!r}), not both")
+    weights = None if conditions is None else condition_weights(conditions)
     settings = SynthSettings(
-        tuple(int(s) for s in size), condition, bool(lidar), densify, float(max_range), bool(extras), bool(scan)
+        tuple(int(s) for s in size),
+        condition,
+        weights,
+        bool(lidar),
+        densify,
+        float(max_range),
+        bool(extras),
+        bool(scan),
     )
     # Validate all settings on a tiny frame before spending minutes (raises the clear ValueError early).
     generate_frame((int(seed), 0), **{**settings.frame_kwargs(), "size": (16, 48)})
     out.mkdir(parents=True, exist_ok=True)
     jobs = [_Job(str(out), "training", i, (int(seed), i), settings) for i in range(int(n))]
     jobs += [_Job(str(out), "testing", i, (int(seed), 1_000_000 + i), settings) for i in range(int(n_test))]
+    if workers is None:
+        pixels = len(jobs) * settings.size[0] * settings.size[1]
+        workers = usable_cpus() if pixels >= SPAWN_WORTH_PIXELS else 1
     records = list(tqdm(_map(jobs, int(workers)), total=len(jobs), desc="synth", unit="frame", disable=not progress))
     meta = {
         "generator": "sne_kornia.synth",
@@ -255,5 +293,5 @@ def _map(jobs: list[_Job], workers: int) -> Iterator[dict[str, Any]]:
         yield from map(_run_job, jobs)
         return
     # spawn: the parent may hold torch / OpenMP threads, which fork does not copy safely.
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
         yield from pool.imap(_run_job, jobs, chunksize=1)
