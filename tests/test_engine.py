@@ -140,9 +140,10 @@ def test_truncated_or_foreign_checkpoint_raises_clear_error(tmp_path):
 
 
 def test_nan_guard_stops_and_keeps_last_good_checkpoint(tmp_path, tiny_cfg, toy_sets):
-    # 3 training images, batch 1: 3 steps per epoch; the forward turns NaN at the 5th call (epoch 2, step 2)
+    # 3 training images, batch 1: 3 steps per epoch; the forward turns NaN at the 5th call (epoch 2, step 2),
+    # caught at the epoch's end (the check runs every few steps, not at each one), before any checkpoint
     cfg = tiny_cfg(tmp_path, epochs=3, batch_size=1, model_kwargs={"nan_after": 4})
-    with pytest.raises(NonFiniteLossError, match=r"epoch 2, step 2 .*global step 5.*last\.pt \(epoch 1\)"):
+    with pytest.raises(NonFiniteLossError, match=r"epoch 2, between global steps 4 and 6.*last\.pt \(epoch 1\)"):
         train(cfg, datasets=toy_sets(3, 1, 0))
     ckpt = load_checkpoint(tmp_path / "run" / "last.pt")
     assert ckpt["epoch"] == 1
@@ -222,8 +223,18 @@ def test_resolved_config_records_the_sne_settings():
     from sne_kornia.engine import TrainConfig
     from sne_kornia.normals.estimate import DEFAULT_KERNEL, DEFAULT_METHOD
 
+    # Every setting that rebuilds the estimator is recorded, not only method / kernel / size (#10.13).
+    everything = {
+        "method": DEFAULT_METHOD,
+        "kernel": DEFAULT_KERNEL,
+        "kernel_size": 3,
+        "input_type": "depth",
+        "orientation": "camera",
+    }
     cfg = TrainConfig(arch="roadseg", setup="sne-rgbd", size=(32, 64)).resolve()
-    assert cfg.model_kwargs["sne"] == {"method": DEFAULT_METHOD, "kernel": DEFAULT_KERNEL, "kernel_size": 3}
+    assert cfg.model_kwargs["sne"] == everything
     mine = TrainConfig(arch="roadseg", setup="sne-rgbd", model_kwargs={"sne": {"method": "sne"}}).resolve()
-    assert mine.model_kwargs["sne"] == {"method": "sne"}
+    assert mine.model_kwargs["sne"] == {**everything, "method": "sne"}
+    official = TrainConfig(arch="roadseg", setup="sne-rgbd", model_kwargs={"sne": {"official": True}}).resolve()
+    assert official.model_kwargs["sne"] == {"official": True}
     assert "sne" not in TrainConfig(arch="roadseg", setup="rgbd").resolve().model_kwargs

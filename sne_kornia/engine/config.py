@@ -11,9 +11,10 @@ from typing import Any
 
 from zoo.model import SETUPS
 
-__all__ = ["TrainConfig", "parse_size", "SCHEDULES", "AMP_MODES", "SETUPS"]
+__all__ = ["TrainConfig", "full_sne_settings", "parse_size", "SCHEDULES", "OPTIMIZERS", "AMP_MODES", "SETUPS"]
 
 SCHEDULES = ("none", "poly", "step", "cosine")
+OPTIMIZERS = ("sgd", "adamw")
 AMP_MODES = ("auto", "bf16", "fp16", "off")
 
 
@@ -35,6 +36,25 @@ def parse_size(text: str | tuple[int, int] | list[int] | None) -> tuple[int, int
     return h, w
 
 
+def full_sne_settings(given: dict[str, Any]) -> dict[str, Any]:
+    """``given`` SNE keywords completed with the library's current default of every other setting.
+
+    The authors' estimator (``official=True``) takes none of the method settings, so only what was given is
+    kept for it. A run's ``config.json`` records the result: the checkpoint rebuilds with the normals it was
+    trained on even after the library's defaults change.
+    """
+    import inspect
+
+    from sne_kornia.normals.estimate import SNE
+
+    if given.get("official"):
+        return dict(given)
+    skip = {"self", "camera_matrix", "return_mask", "official"}
+    params = inspect.signature(SNE.__init__).parameters
+    defaults = {k: p.default for k, p in params.items() if k not in skip and p.default is not inspect.Parameter.empty}
+    return {**defaults, **given}
+
+
 @dataclass
 class TrainConfig:
     """Everything that defines a training run. ``None`` fields take the recipe's defaults in :meth:`resolve`.
@@ -54,9 +74,19 @@ class TrainConfig:
         epochs, batch_size, patience: training length, per-process batch size, early-stopping patience in
             epochs (``0`` disables early stopping).
         steps_per_epoch: cap on optimiser steps per epoch (``None``: one pass over the training set).
-        lr, momentum, weight_decay: SGD settings.
+        max_steps: a step budget: training stops after this many optimiser steps in all (the last epoch may be
+            cut short) and decaying schedules end there; ``epochs`` is then derived from it. ``None``: ``epochs``
+            epochs.
+        optimizer: ``sgd`` (the paper: momentum ``momentum``) or ``adamw`` (betas 0.9 / 0.999).
+        lr, momentum, weight_decay: the optimiser's settings (``lr`` is the peak after warm-up).
         schedule: ``none`` (the paper), ``poly`` (power ``poly_power``), ``step`` (x ``gamma`` every
             ``step_epochs``) or ``cosine``; all are updated per iteration.
+        warmup_steps: linear warm-up from ``lr / 100`` to ``lr`` over this many steps before the schedule
+            (warm-up then cosine is a one-cycle schedule).
+        init_shared_from: a setup whose initial weights this run starts from wherever the two networks have a
+            tensor of the same name and shape (pairs a with-SNE run with its partner: same seed, same initial
+            shared layers, same data order). ``None``: the network's own initialisation.
+        compile: ``torch.compile`` the network for training (the first steps are slower while it compiles).
         augment: random augmentation of training batches (on the device).
         amp: ``auto`` (bf16 where the GPU supports it, else fp16; off on CPU), ``bf16``, ``fp16`` or ``off``.
         channels_last: ``None`` = on for CUDA.
@@ -88,10 +118,15 @@ class TrainConfig:
     eval_batch_size: int | None = None
     steps_per_epoch: int | None = None
     patience: int | None = None
+    max_steps: int | None = None
+    optimizer: str = "sgd"
     lr: float = 1e-3
     momentum: float = 0.9
     weight_decay: float = 5e-4
     schedule: str = "none"
+    warmup_steps: int = 0
+    init_shared_from: str | None = None
+    compile: bool = False
     poly_power: float = 0.9
     step_epochs: int = 10
     gamma: float = 0.1
@@ -116,9 +151,15 @@ class TrainConfig:
             raise ValueError(f"setup must be one of {SETUPS}, got {self.setup!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
+        if self.init_shared_from is not None and self.init_shared_from not in SETUPS:
+            raise ValueError(f"init_shared_from must be None or one of {SETUPS}, got {self.init_shared_from!r}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps!r}")
         if self.amp not in AMP_MODES:
             raise ValueError(f"amp must be one of {AMP_MODES}, got {self.amp!r}")
-        for name in ("epochs", "batch_size", "eval_batch_size", "steps_per_epoch"):
+        for name in ("epochs", "batch_size", "eval_batch_size", "steps_per_epoch", "max_steps"):
             value = getattr(self, name)
             if value is not None and int(value) < 1:
                 raise ValueError(f"{name} must be >= 1, got {value!r}")
@@ -153,16 +194,10 @@ class TrainConfig:
                 setattr(cfg, key, value)
         if cfg.eval_batch_size is None:
             cfg.eval_batch_size = cfg.batch_size
-        if cfg.setup.startswith("sne") and "sne" not in cfg.model_kwargs:
+        if cfg.setup.startswith("sne") and isinstance(cfg.model_kwargs.get("sne", {}), dict):
             # Record the estimator's settings in the run's config.json: a checkpoint then rebuilds with the
             # normals it was trained on, even after the library's defaults change.
-            from sne_kornia.normals.estimate import DEFAULT_KERNEL, DEFAULT_KERNEL_SIZE, DEFAULT_METHOD
-
-            cfg.model_kwargs["sne"] = {
-                "method": DEFAULT_METHOD,
-                "kernel": DEFAULT_KERNEL,
-                "kernel_size": DEFAULT_KERNEL_SIZE,
-            }
+            cfg.model_kwargs["sne"] = full_sne_settings(cfg.model_kwargs.get("sne") or {})
         cfg.__post_init__()
         return cfg
 
@@ -187,4 +222,15 @@ class TrainConfig:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"run configuration not found: {path}")
-        return cls.from_dict(json.loads(path.read_text()))
+        try:
+            data = json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(
+                f"run configuration {path} is not valid JSON ({exc}); expected a TrainConfig dict"
+            ) from exc
+        if not isinstance(data, dict):
+            raise ValueError(f"run configuration {path} must hold a JSON object, got {type(data).__name__}")
+        try:
+            return cls.from_dict(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"run configuration {path} is not a valid TrainConfig: {exc}") from exc

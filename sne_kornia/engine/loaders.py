@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor
-from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+from torch.utils.data import BatchSampler, DataLoader, Dataset, DistributedSampler, Sampler
 
 from .distributed import DistInfo
 
@@ -114,11 +114,36 @@ def _collate():
     return collate
 
 
-def make_train_loader(dataset: Dataset, batch_size: int, info: DistInfo, seed: int, workers: int) -> DataLoader:
+class _BatchesOfAtLeast(BatchSampler):
+    """Batches of ``batch_size`` from ``sampler``; a last batch smaller than ``min_batch`` is dropped.
+
+    A training batch of one sample makes a batch norm after global pooling fail (and gives the others a
+    one-sample statistic): such a tail is left out of that epoch, while a full-enough tail is kept as before.
+    """
+
+    def __init__(self, sampler, batch_size: int, min_batch: int) -> None:
+        super().__init__(sampler, batch_size, drop_last=False)
+        self.min_batch = max(1, int(min_batch))
+
+    def __iter__(self) -> Iterator[list[int]]:
+        for batch in super().__iter__():
+            if len(batch) >= self.min_batch or len(batch) == self.batch_size:
+                yield batch
+
+    def __len__(self) -> int:
+        n = len(self.sampler)  # type: ignore[arg-type]
+        full, tail = divmod(n, self.batch_size)
+        return full + (1 if tail >= self.min_batch else 0)
+
+
+def make_train_loader(
+    dataset: Dataset, batch_size: int, info: DistInfo, seed: int, workers: int, min_batch: int = 2
+) -> DataLoader:
     """Shuffling loader whose order is a function of ``(seed, epoch)`` (call ``loader.sampler.set_epoch``).
 
     A :class:`~torch.utils.data.DistributedSampler` is used for one process too, so one process and N processes
-    follow the same rule and a resumed run sees the same order as an uninterrupted one.
+    follow the same rule and a resumed run sees the same order as an uninterrupted one. A last batch smaller than
+    ``min_batch`` (and than ``batch_size``) is dropped each epoch (see :class:`_BatchesOfAtLeast`).
     """
     sampler = DistributedSampler(
         dataset, num_replicas=info.world_size, rank=info.rank, shuffle=True, seed=seed, drop_last=False
@@ -127,14 +152,12 @@ def make_train_loader(dataset: Dataset, batch_size: int, info: DistInfo, seed: i
     generator.manual_seed(seed)
     return DataLoader(
         dataset,
-        batch_size=batch_size,
-        sampler=sampler,
+        batch_sampler=_BatchesOfAtLeast(sampler, batch_size, min(min_batch, batch_size)),
         num_workers=workers,
         collate_fn=_collate(),
         worker_init_fn=_seed_worker,
         generator=generator,
         pin_memory=info.device.type == "cuda",
-        drop_last=False,
         persistent_workers=False,
     )
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -75,7 +76,7 @@ def freespace_loss(logits: Tensor, label: Tensor, ignore_index: int = IGNORE_IND
     return total / valid
 
 
-def _lr_lambda(cfg: TrainConfig, total_steps: int, steps_per_epoch: int):
+def _decay(cfg: TrainConfig, total_steps: int, steps_per_epoch: int):
     if cfg.schedule == "none":
         return lambda step: 1.0
     if cfg.schedule == "poly":
@@ -85,6 +86,57 @@ def _lr_lambda(cfg: TrainConfig, total_steps: int, steps_per_epoch: int):
     if cfg.schedule == "step":
         return lambda step: cfg.gamma ** (step // max(1, steps_per_epoch * cfg.step_epochs))
     raise ValueError(f"unknown schedule {cfg.schedule!r}")
+
+
+_WARMUP_START = 0.01  # warm-up starts at lr / 100
+
+
+def _lr_lambda(cfg: TrainConfig, total_steps: int, steps_per_epoch: int):
+    """The learning-rate factor of each optimiser step: linear warm-up, then the schedule over the steps left."""
+    warm = cfg.warmup_steps
+    decay = _decay(cfg, max(1, total_steps - warm), steps_per_epoch)
+    if warm <= 0:
+        return decay
+
+    def factor(step: int) -> float:
+        if step < warm:
+            return _WARMUP_START + (1.0 - _WARMUP_START) * step / warm
+        return decay(step - warm)
+
+    return factor
+
+
+#: Host synchronisations (finite-loss check, progress bar) happen every this many steps, not at each one.
+_SYNC_EVERY = 10
+
+
+#: Checkpoint entries only a resumed run needs (best.pt leaves them out).
+_RESUME_ONLY = ("optimizer", "scheduler", "scaler")
+
+
+def _make_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
+def _init_shared_layers(model: nn.Module, cfg: TrainConfig) -> tuple[int, int]:
+    """Give ``model`` the initial weights of the same network built for ``cfg.init_shared_from`` (same seed)
+    wherever both have a tensor of the same name and shape; returns ``(tensors copied, tensors in model)``.
+
+    A with-SNE run and its partner then start from the same shared layers: only the layers whose shape depends
+    on the input (e.g. the first convolution of the depth stream: 1 channel of depth vs 3 of normals) differ.
+    """
+    kwargs = dict(cfg.model_kwargs)
+    if not cfg.init_shared_from.startswith("sne"):
+        kwargs.pop("sne", None)
+    seed_everything(cfg.seed)
+    partner = build_model(dataclasses.replace(cfg, setup=cfg.init_shared_from, model_kwargs=kwargs), with_weights=False)
+    theirs = partner.state_dict()
+    mine = model.state_dict()
+    shared = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
+    model.load_state_dict(shared, strict=False)
+    return len(shared), len(mine)
 
 
 def _default_run_dir(cfg: TrainConfig) -> Path:
@@ -190,7 +242,12 @@ class Trainer:
 
         seed_everything(cfg.seed)
         # A resumed run takes its weights from last.pt: the initial weight files need not exist any more.
-        self.model = build_model(cfg, with_weights=resume is None).to(self.device)
+        self.model = build_model(cfg, with_weights=resume is None)
+        self.shared_init: tuple[int, int] | None = None
+        if resume is None and cfg.init_shared_from is not None:
+            self.shared_init = _init_shared_layers(self.model, cfg)
+        seed_everything(cfg.seed)  # the same random state after the model, however many models were built
+        self.model = self.model.to(self.device)
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.ddp_model: nn.Module = self.model
@@ -202,21 +259,33 @@ class Trainer:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.ddp_model = nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
 
-        self.train_loader = make_train_loader(self.datasets["train"], cfg.batch_size, info, cfg.seed, cfg.workers)
+        if cfg.compile:
+            self.ddp_model = torch.compile(self.ddp_model)
+        min_batch = max(2, int(getattr(self.model, "min_train_batch", 1)))
+        self.train_loader = make_train_loader(
+            self.datasets["train"], cfg.batch_size, info, cfg.seed, cfg.workers, min_batch=min_batch
+        )
         self.val_loader = (
             make_eval_loader(self.datasets["val"], cfg.eval_batch_size, info, cfg.workers)
             if self.datasets.get("val") is not None
             else None
         )
         self.steps_per_epoch = len(self.train_loader)
+        if self.steps_per_epoch == 0:
+            raise ValueError(
+                f"the training set ({len(self.datasets['train'])} samples over {info.world_size} process(es)) "
+                f"gives no batch of at least {min(min_batch, cfg.batch_size)} samples; use more data or a smaller "
+                "world size"
+            )
         if cfg.steps_per_epoch is not None:
             self.steps_per_epoch = min(self.steps_per_epoch, cfg.steps_per_epoch)
+        if cfg.max_steps is not None:  # a step budget: the epochs follow from it
+            cfg.epochs = math.ceil(cfg.max_steps / self.steps_per_epoch)
+        self.total_steps = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * self.steps_per_epoch
 
-        self.optimizer = torch.optim.SGD(
-            self.model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay
-        )
+        self.optimizer = _make_optimizer(self.model, cfg)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, _lr_lambda(cfg, cfg.epochs * self.steps_per_epoch, self.steps_per_epoch)
+            self.optimizer, _lr_lambda(cfg, self.total_steps, self.steps_per_epoch)
         )
         _, self.amp_dtype = autocast_for(self.device, cfg.amp)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
@@ -230,6 +299,10 @@ class Trainer:
         self.best_val: dict[str, Any] = {}
         if resume is not None:
             self._load_state(load_checkpoint(self.last_path, map_location=self.device))
+        elif getattr(self.model, "has_fit_before_training", False):
+            # e.g. DUpsampling's reconstruction matrix, from one pass over the training labels (on resume it is
+            # in the checkpoint already).
+            self.model.fit_before_training(self._training_labels())
         if self.main:
             self.cfg.save(self.run_dir / "config.json")
         self.log = (
@@ -271,10 +344,33 @@ class Trainer:
             "torch_version": str(torch.__version__),
         }
 
+    def _training_labels(self):
+        """One pass over the training batches' labels, on the device, at the training size."""
+        self.train_loader.batch_sampler.sampler.set_epoch(0)
+        for batch in self.train_loader:
+            yield {"label": batch["label"].to(self.device)}
+
     def _load_state(self, ckpt: dict[str, Any]) -> None:
+        saved_optimizer = (ckpt.get("config") or {}).get("optimizer", "sgd")
+        if saved_optimizer != self.cfg.optimizer:
+            raise ValueError(
+                f"cannot resume {self.last_path} with optimizer {self.cfg.optimizer!r}: it was trained with "
+                f"{saved_optimizer!r} (its state does not carry over); start a new run instead"
+            )
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
+        # The optimiser settings given now are the ones used from here on (and the ones recorded): the
+        # loaded state would otherwise keep the saved learning rate while config.json shows the new one.
+        self.scheduler.base_lrs = [self.cfg.lr for _ in self.optimizer.param_groups]
+        factor = self.scheduler.lr_lambdas[0](int(ckpt["step"]))
+        for group in self.optimizer.param_groups:
+            group["initial_lr"] = self.cfg.lr
+            group["lr"] = self.cfg.lr * factor
+            group["weight_decay"] = self.cfg.weight_decay
+            if "momentum" in group:
+                group["momentum"] = self.cfg.momentum
+        self.scheduler._last_lr = [g["lr"] for g in self.optimizer.param_groups]
         if ckpt.get("scaler"):
             self.scaler.load_state_dict(ckpt["scaler"])
         self.epoch = int(ckpt["epoch"])
@@ -288,14 +384,20 @@ class Trainer:
         ctx, _ = autocast_for(self.device, self.cfg.amp)
         with ctx:
             logits = self.ddp_model(batch)
-        return freespace_loss(logits, batch["label"])
+        loss = freespace_loss(logits, batch["label"])
+        if getattr(self.model, "has_auxiliary_loss", False):
+            # A network's own extra loss (e.g. GSCNN's boundary loss), on the logits of this forward.
+            extra = self.model.auxiliary_loss(logits, batch)
+            terms = extra.values() if isinstance(extra, dict) else [extra]
+            loss = loss + sum(t.float() for t in terms)
+        return loss
 
     # -- loop ------------------------------------------------------------------------------------------------
 
     def train_one_epoch(self, epoch: int) -> dict[str, float]:
         cfg = self.cfg
         seed_everything(self._epoch_seed(epoch))
-        self.train_loader.sampler.set_epoch(epoch)
+        self.train_loader.batch_sampler.sampler.set_epoch(epoch)
         self.train_loader.generator.manual_seed(self._epoch_seed(epoch))
         self.ddp_model.train()
         loss_sum = torch.zeros((), dtype=torch.float64, device=self.device)
@@ -308,48 +410,68 @@ class Trainer:
             disable=not (cfg.progress and self.main),
             dynamic_ncols=True,
         )
+        nonfinite = torch.zeros((), dtype=torch.bool, device=self.device)
+        first_unchecked = self.step + 1
+        steps = min(self.steps_per_epoch, self.total_steps - self.step)
         for i, batch in enumerate(self.train_loader):
-            if i >= self.steps_per_epoch:
+            if i >= steps:
                 break
             batch = to_device(batch, self.device, self.channels_last)
             if self.augmentation is not None:
                 batch = self.augmentation(batch)
             loss = self._forward_loss(batch)
-            # Every rank must agree to stop (a lone rank leaving would hang the others in all_reduce).
-            probe = torch.stack([loss.detach().double(), (~torch.isfinite(loss.detach())).double()])
-            if self.info.distributed:
-                torch.distributed.all_reduce(probe)
-            if probe[1] > 0:
-                kept = f"{self.last_path} (epoch {self.epoch})" if self.last_path.is_file() else "none (first epoch)"
-                raise NonFiniteLossError(
-                    f"non-finite training loss ({loss.item()}) at epoch {epoch + 1}, step {i + 1} of the epoch "
-                    f"(global step {self.step + 1}); the run stopped, the last good checkpoint is kept: {kept}. "
-                    "Try a lower --lr, --amp off, or check the data."
-                )
+            nonfinite |= ~torch.isfinite(loss.detach())
             self.optimizer.zero_grad(set_to_none=True)
             self.scaler.scale(loss).backward()
             self.scaler.step(self.optimizer)
             self.scaler.update()
             self.scheduler.step()
             self.step += 1
-            n = batch["rgb"].shape[0] * self.info.world_size
+            n = batch["rgb"].shape[0]
             images += n
-            mean_loss = probe[0] / self.info.world_size
-            loss_sum += mean_loss * n
-            elapsed = time.perf_counter() - start
-            bar.set_postfix(loss=f"{mean_loss.item():.4f}", img_s=f"{images / max(elapsed, 1e-9):.1f}")
+            loss_sum += loss.detach().double() * n
+            # The host waits for the device only every few steps: a NaN is still caught before any checkpoint
+            # is written (checkpoints are written at epoch ends).
+            if (i + 1) % _SYNC_EVERY == 0 or i + 1 == steps:
+                self._check_finite(nonfinite, epoch, first_unchecked)
+                first_unchecked = self.step + 1
+                elapsed = time.perf_counter() - start
+                bar.set_postfix(
+                    loss=f"{loss_sum.item() / max(images, 1):.4f}",
+                    img_s=f"{images * self.info.world_size / max(elapsed, 1e-9):.1f}",
+                )
             bar.update(1)
         bar.close()
         elapsed = time.perf_counter() - start
+        totals = torch.stack([loss_sum, torch.tensor(float(images), dtype=torch.float64, device=self.device)])
+        if self.info.distributed:
+            torch.distributed.all_reduce(totals)
         return {
-            "train_loss": (loss_sum / max(images, 1)).item(),
-            "images_per_s": images / max(elapsed, 1e-9),
+            "train_loss": (totals[0] / totals[1].clamp_min(1)).item(),
+            "images_per_s": totals[1].item() / max(elapsed, 1e-9),
             "epoch_time_s": elapsed,
             "lr": self.optimizer.param_groups[0]["lr"],
         }
 
+    def _check_finite(self, nonfinite: Tensor, epoch: int, first_step: int) -> None:
+        # Every rank must agree to stop (a lone rank leaving would hang the others in all_reduce).
+        flag = nonfinite.to(torch.int32)
+        if self.info.distributed:
+            torch.distributed.all_reduce(flag)
+        if flag.item() > 0:
+            kept = f"{self.last_path} (epoch {self.epoch})" if self.last_path.is_file() else "none (first epoch)"
+            raise NonFiniteLossError(
+                f"non-finite training loss in epoch {epoch + 1}, between global steps {first_step} and {self.step}; "
+                f"the run stopped, the last good checkpoint is kept: {kept}. "
+                "Try a lower --lr, --amp off, or check the data."
+            )
+
     def validate(self) -> dict[str, Any]:
         assert self.val_loader is not None
+        if self.info.distributed:
+            # Each rank's BatchNorm statistics moved with its own last batches: score every shard with rank 0's.
+            for buffer in self.model.buffers():
+                torch.distributed.broadcast(buffer, src=0)
         return evaluate_model(
             self.model,
             self.val_loader,
@@ -365,7 +487,9 @@ class Trainer:
             state = self.state_dict()
             atomic_save(state, self.last_path)
             if improved:
-                atomic_save(state, self.best_path)
+                # best.pt is for evaluation and deployment: the optimiser's state (as large as the weights for
+                # SGD, twice for AdamW) stays in last.pt, which resumes the run.
+                atomic_save({k: v for k, v in state.items() if k not in _RESUME_ONLY}, self.best_path)
         barrier()
 
     def fit(self) -> RunResult:
@@ -380,7 +504,26 @@ class Trainer:
             dynamic_ncols=True,
         )
         stopped_early = patience > 0 and self.bad_epochs >= patience
-        while self.epoch < cfg.epochs and not stopped_early:
+        try:
+            self._epochs(outer, patience, stopped_early)
+        except KeyboardInterrupt:
+            if self.main:
+                kept = f"{self.last_path} (epoch {self.epoch})" if self.last_path.is_file() else "no checkpoint yet"
+                print(
+                    f"\ninterrupted in epoch {self.epoch + 1}; kept: {kept}. Continue with: "
+                    f"sne-kornia train --resume {self.run_dir}",
+                    file=sys.stderr,
+                )
+            raise
+        outer.close()
+        stopped_early = patience > 0 and self.bad_epochs >= patience
+        if self.epoch == 0:
+            raise ValueError("no epoch was trained (epochs must be >= 1)")
+        return self._finish(stopped_early)
+
+    def _epochs(self, outer, patience: int, stopped_early: bool) -> None:
+        cfg = self.cfg
+        while self.epoch < cfg.epochs and self.step < self.total_steps and not stopped_early:
             epoch = self.epoch
             record: dict[str, Any] = {"epoch": epoch + 1}
             record.update(self.train_one_epoch(epoch))
@@ -408,9 +551,9 @@ class Trainer:
             )
             outer.update(1)
             stopped_early = patience > 0 and self.bad_epochs >= patience
-        outer.close()
-        if self.epoch == 0:
-            raise ValueError("no epoch was trained (epochs must be >= 1)")
+
+    def _finish(self, stopped_early: bool) -> RunResult:
+        cfg = self.cfg
         test = self.test()
         result = RunResult(
             self.run_dir,
