@@ -125,7 +125,7 @@ def test_train_evaluate_predict_resume(tmp_path, data_root, capsys, tiny_net):
     assert ((label == 255) == (prob >= 128)).mean() > 0.99
     assert len(list((pred / "overlay").glob("*.png"))) == 6
     assert cv2.imread(str(pred / "normals" / "um_000000.png")).shape == (32, 64, 3)
-    # the unlabelled testing split gets no overlays
+    # the unlabelled testing split gets overlays of the prediction alone
     assert (
         main(
             [
@@ -143,7 +143,7 @@ def test_train_evaluate_predict_resume(tmp_path, data_root, capsys, tiny_net):
         )
         == 0
     )
-    assert sorted(p.name for p in (tmp_path / "p2").iterdir()) == ["label", "prob"]
+    assert sorted(p.name for p in (tmp_path / "p2").iterdir()) == ["label", "overlay", "prob"]
 
 
 def test_compare_matrix_table_radar_and_rerun_skips(tmp_path, data_root, capsys, monkeypatch, tiny_net):

@@ -3,9 +3,23 @@
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-__all__ = ["hxw", "hxw_type"]
+__all__ = [
+    "add_device",
+    "add_model_kwargs",
+    "add_progress",
+    "check_device",
+    "hxw",
+    "hxw_type",
+    "json_object",
+    "progress_on",
+    "write_results",
+]
 
 
 def hxw(text: str, *, what: str = "size", example: str = "375x1242", minimum: int = 1) -> tuple[int, int]:
@@ -55,3 +69,103 @@ def hxw_type(*, example: str = "375x1242", minimum: int = 1) -> Callable[[str], 
 
     parse.__name__ = "HxW"
     return parse
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """``--model-kwargs '{"head": "official"}'`` -> a dict; anything but a JSON object is refused with the value.
+
+    Example:
+        >>> json_object('{"base_width": 8}')
+        {'base_width': 8}
+        >>> json_object("base_width=8")
+        Traceback (most recent call last):
+        ...
+        argparse.ArgumentTypeError: must be a JSON object such as '{"base_width": 8}', got 'base_width=8'
+    """
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object such as '{{\"base_width\": 8}}', got {text!r}")
+    return value
+
+
+json_object.__name__ = "JSON"
+
+
+def add_model_kwargs(p: argparse.ArgumentParser) -> None:
+    """``--model-kwargs JSON``: zoo.create_model keywords merged over the model's own."""
+    p.add_argument(
+        "--model-kwargs",
+        type=json_object,
+        default=None,
+        metavar="JSON",
+        help="zoo.create_model keywords merged over the checkpoint's or card's, e.g. '{\"head\": \"official\"}' "
+        "(the weights must fit the network they describe)",
+    )
+
+
+def add_device(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    """``--device``: checked when the command runs (:func:`check_device`), so the parser needs no torch."""
+    shown = default or "CUDA when available, else cpu"
+    p.add_argument("--device", default=default, help=f"torch device: cpu, cuda, cuda:1 (default: {shown})")
+
+
+def add_progress(p: argparse.ArgumentParser) -> None:
+    """``--no-progress``: no progress bar (there is none either when stderr is not a terminal)."""
+    p.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_false",
+        help="no progress bar (without a terminal on stderr there is none: plain lines instead, if any)",
+    )
+
+
+def progress_on(args: argparse.Namespace) -> bool:
+    """Whether to draw a progress bar: ``--no-progress`` not given and stderr is a terminal (no escape codes in
+    log files)."""
+    return bool(getattr(args, "progress", True)) and sys.stderr.isatty()
+
+
+def check_device(text: str | None) -> str | None:
+    """The ``--device`` value if this machine has it; ``None`` stays ``None`` (the command's default).
+
+    Raises:
+        ValueError: not a torch device name, or a CUDA / MPS device this machine does not have (one line, with
+            the value and what is available).
+    """
+    if text is None:
+        return None
+    import torch
+
+    try:
+        device = torch.device(text)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"--device {text!r} is not a torch device; expected e.g. cpu, cuda, cuda:1") from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            built = "this torch has no CUDA support" if torch.version.cuda is None else "no CUDA GPU is visible"
+            raise ValueError(f"--device {text!r}: CUDA is not available on this machine ({built}); use --device cpu")
+        if device.index is not None and device.index >= count:
+            raise ValueError(f"--device {text!r}: this machine has {count} CUDA device(s) (cuda:0 to cuda:{count - 1})")
+    elif device.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"--device {text!r}: MPS is not available on this machine; use --device cpu")
+    return text
+
+
+def write_results(data: Any, *, output: str | None, as_json: bool, table: Callable[[], str]) -> None:
+    """The commands' results: JSON to ``output`` (a file) if given, then JSON or the human table on stdout.
+
+    Args:
+        data: JSON-ready results (scores as fractions in [0, 1]).
+        output: ``-o FILE`` or ``None``.
+        as_json: ``--json``: JSON on stdout instead of the table.
+        table: makes the table (called only when it is printed).
+    """
+    text = json.dumps(data, indent=2)
+    if output:
+        Path(output).parent.mkdir(parents=True, exist_ok=True)
+        Path(output).write_text(text + "\n")
+    print(text if as_json else table())

@@ -1,21 +1,66 @@
-"""``sne-kornia predict``: probability maps (KITTI names, original size), labels, overlays and normals."""
+"""``sne-kornia predict``: probability maps (KITTI names, original size), labels, overlays and normals.
+
+Examples::
+
+    sne-kornia predict --rgb frame.png --depth depth.png --calib K.txt --weights my-roadseg -o out
+    sne-kornia predict --rgb image_2 --depth depth_u16 --calib calib --checkpoint runs/kitti/RUN -o out
+    sne-kornia predict data_road/testing --checkpoint runs/kitti/RUN -o out
+"""
 
 from __future__ import annotations
 
 import argparse
 
-HELP = "write freespace probability maps, labels, error overlays and normals for a folder of frames"
+from sne_kornia.cli._args import add_device, add_model_kwargs, add_progress, check_device, hxw_type
+
+HELP = "write freespace probability maps, labels, overlays and normals for frames or a data folder"
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("predict", help=HELP, description=HELP + ".")
+    p = subparsers.add_parser(
+        "predict",
+        help=HELP,
+        description=HELP + ". The frames are a data folder (INPUT_ROOT) or files given by --rgb/--depth/--calib "
+        "(each a file, or a folder of files named alike). Overlays: with ground truth, true positives green, "
+        "false negatives red, false positives blue; without, the predicted freespace green. Prints frames/s "
+        "at the end (reading, network and writing; not loading the model).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument(
         "input_root",
+        nargs="?",
+        default=None,
         metavar="INPUT_ROOT",
-        help="data folder: KITTI data_road (or data_road/testing), SYNTHIA-SF, or R2D",
+        help="data folder: KITTI data_road (or data_road/testing), SYNTHIA-SF, or R2D (or give --rgb/--depth/--calib)",
     )
-    p.add_argument("--checkpoint", required=True, metavar="CKPT", help="best.pt / last.pt, or a run folder")
+    frames = p.add_argument_group("frames given as files (instead of INPUT_ROOT)")
+    frames.add_argument("--rgb", metavar="FILE|DIR", help="colour image (PNG, JPEG) or a folder of them")
+    frames.add_argument(
+        "--depth", metavar="FILE|DIR", help="depth map (16-bit PNG in mm, 0 = none; .npy in m) or a folder of them"
+    )
+    frames.add_argument(
+        "--calib",
+        metavar="FILE|DIR",
+        help="camera file for every frame, or a folder of them named like the images: 3x3 matrix "
+        "(text or .npy) or a KITTI calib file (P2)",
+    )
+    frames.add_argument("--camera", type=int, default=2, help="KITTI camera index read from calib files")
+    model = p.add_mutually_exclusive_group(required=True)
+    model.add_argument(
+        "--checkpoint",
+        metavar="CKPT",
+        help="best.pt / last.pt, a run folder, or a registry name (a path that exists wins)",
+    )
+    model.add_argument("--weights", metavar="NAME", help="a model of the local registry (sne-kornia zoo list)")
+    add_model_kwargs(p)
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    p.add_argument(
+        "--size",
+        type=hxw_type(example="384x1248"),
+        default=None,
+        metavar="HxW",
+        help="network input size (default: the one the model was trained at)",
+    )
     p.add_argument(
         "--format",
         dest="input_format",
@@ -27,27 +72,48 @@ def register(subparsers) -> None:
         "--split", default=None, help="split under INPUT_ROOT (KITTI: testing|training; R2D: train|val|test)"
     )
     p.add_argument("--batch-size", type=int, default=1)
-    p.add_argument("--workers", type=int, default=0)
-    p.add_argument("--device", default=None)
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    add_device(p)
     p.add_argument("--no-normals", dest="normals", action="store_false", help="skip the normal images")
-    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--overwrite", action="store_true", help="replace the results of an output folder that has some")
+    add_progress(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    given = {name: getattr(args, name) for name in ("rgb", "depth", "calib")}
+    if args.input_root is not None and any(v is not None for v in given.values()):
+        raise ValueError("give a data folder (INPUT_ROOT) or --rgb/--depth/--calib, not both")
+    if args.input_root is None:
+        missing = [f"--{k}" for k, v in given.items() if v is None]
+        if missing:
+            raise ValueError(
+                f"give a data folder (INPUT_ROOT) or all of --rgb --depth --calib (missing {' '.join(missing)})"
+            )
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    device = check_device(args.device)
     from sne_kornia.engine.predict import predict
 
     info = predict(
-        args.checkpoint,
+        args.checkpoint or args.weights,
         args.input_root,
         args.output,
+        frames=None if args.input_root is not None else (args.rgb, args.depth, args.calib),
+        camera=args.camera,
         input_format=args.input_format,
         split=args.split,
-        device=args.device,
+        size=args.size,
+        model_kwargs=args.model_kwargs,
+        device=device,
         batch_size=args.batch_size,
         workers=args.workers,
         normals=args.normals,
+        overwrite=args.overwrite,
         progress=args.progress,
     )
-    print(f"wrote {info['frames']} frame(s) to {info['out']}: {', '.join(info['folders'])}")
+    print(
+        f"wrote {info['frames']} frame(s) to {info['out']}: {', '.join(info['folders'])} "
+        f"({info['model']}; {info['seconds']:.2f} s, {info['frames_per_second']:.2f} frames/s)"
+    )
     return 0

@@ -2,13 +2,16 @@
 configuration plus weights) becomes that model again.
 
 Training, evaluation, prediction, the demo and the registration of a run in the zoo's hub all rebuild a network
-through these two functions, so a checkpoint means the same model everywhere.
+through these functions, so a checkpoint means the same model everywhere. :func:`load_model` also takes a name
+of the zoo's local registry (``sne-kornia zoo list``), for the commands that only run a network.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -17,7 +20,7 @@ from torch import nn
 from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint
 from .config import TrainConfig
 
-__all__ = ["build_model", "model_from_checkpoint"]
+__all__ = ["InferenceModel", "build_model", "load_model", "model_from_checkpoint"]
 
 
 def build_model(cfg: TrainConfig, *, with_weights: bool = True) -> nn.Module:
@@ -36,7 +39,10 @@ def build_model(cfg: TrainConfig, *, with_weights: bool = True) -> nn.Module:
 
 
 def model_from_checkpoint(
-    checkpoint: str | os.PathLike | Mapping[str, Any], device: torch.device | str = "cpu"
+    checkpoint: str | os.PathLike | Mapping[str, Any],
+    device: torch.device | str = "cpu",
+    *,
+    model_kwargs: Mapping[str, Any] | None = None,
 ) -> tuple[nn.Module, TrainConfig, dict[str, Any]]:
     """Rebuild the model of an engine checkpoint (from its saved configuration) and load its weights.
 
@@ -44,6 +50,8 @@ def model_from_checkpoint(
         checkpoint: an engine checkpoint file, a run folder (its ``best.pt``), or a checkpoint already read
             (the dict :func:`~sne_kornia.engine.checkpoint.load_checkpoint` returns).
         device: where the model is put.
+        model_kwargs: :func:`zoo.create_model` keywords merged over the run's (e.g. ``{"head": "official"}``);
+            the weights must still fit the network they describe (the state_dict is loaded strictly).
 
     Returns:
         ``(model in eval mode on device, the run's TrainConfig, the checkpoint dict)``.
@@ -58,7 +66,116 @@ def model_from_checkpoint(
     else:
         ckpt = load_checkpoint(checkpoint)
     cfg = TrainConfig.from_dict(ckpt["config"])
+    if model_kwargs:
+        cfg.model_kwargs = {**cfg.model_kwargs, **dict(model_kwargs)}
     # The checkpoint holds every weight: the configuration's weight files are not read (they may be gone).
     model = build_model(cfg, with_weights=False)
     model.load_state_dict(ckpt["model"])
     return model.to(device).eval(), cfg, ckpt
+
+
+@dataclasses.dataclass
+class InferenceModel:
+    """A network ready to run and what is known of how it was trained (see :func:`load_model`).
+
+    Attributes:
+        model: the model in eval mode.
+        size: the network input size ``(H, W)`` it was trained at, or ``None`` when unknown.
+        amp: the mixed-precision mode to run it with (the run's; ``"off"`` for registry entries without one).
+        recipe: the recipe of its training data, or ``None``.
+        source: ``"checkpoint PATH"`` or ``"registry entry NAME"``, for messages.
+        epoch: the epoch of the checkpoint, or ``None`` when unknown.
+        config: the run's :class:`TrainConfig` when known (checkpoints; registry entries made from a run).
+    """
+
+    model: nn.Module
+    size: tuple[int, int] | None
+    amp: str
+    recipe: str | None
+    source: str
+    epoch: int | None
+    config: TrainConfig | None
+
+
+def load_model(
+    source: str | os.PathLike,
+    device: torch.device | str = "cpu",
+    *,
+    model_kwargs: Mapping[str, Any] | None = None,
+    registry_root: str | os.PathLike | None = None,
+) -> InferenceModel:
+    """A model for inference from an engine checkpoint, a run folder, or a registry entry's name.
+
+    A path that exists is read as a checkpoint (a run folder: its ``best.pt``); otherwise ``source`` is looked up
+    in the zoo's local registry (:mod:`zoo.hub`), whose card rebuilds the network.
+
+    Args:
+        source: ``best.pt`` / ``last.pt``, a run folder, or a registry name (``sne-kornia zoo list``).
+        device: where the model is put.
+        model_kwargs: :func:`zoo.create_model` keywords merged over the checkpoint's or card's.
+        registry_root: the registry folder (default :func:`zoo.hub.store.default_root`).
+
+    Raises:
+        CheckpointError: no such file or folder and no registry entry of that name (close names listed), or a
+            file that is not an engine checkpoint.
+        RegistryError: the entry is damaged or its weights do not fit the network ``model_kwargs`` describe.
+    """
+    if model_kwargs is not None and not isinstance(model_kwargs, Mapping):
+        raise ValueError(f"model_kwargs must be a dict of zoo.create_model keywords, got {model_kwargs!r}")
+    path = Path(source).expanduser()
+    if path.exists():
+        model, cfg, ckpt = model_from_checkpoint(path, device, model_kwargs=model_kwargs)
+        return InferenceModel(
+            model, cfg.size, cfg.amp, cfg.recipe, f"checkpoint {ckpt['path']}", ckpt.get("epoch"), cfg
+        )
+    from zoo.hub.api import ModelRegistry, is_registry_name
+
+    registry = ModelRegistry(registry_root)
+    name = str(source)
+    if not is_registry_name(name) or name.lower() not in registry:
+        raise CheckpointError(f"checkpoint not found: {name!r} is {_nothing_there(name, registry)}")
+    return _registry_model(registry, name.lower(), device, model_kwargs)
+
+
+def _nothing_there(name: str, registry: Any) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(name.lower(), registry.names(), n=5, cutoff=0.5)
+    hint = f" (did you mean {', '.join(close)}?)" if close else " (`sne-kornia zoo list` lists them)"
+    return f"neither a file nor a run folder, nor an entry of the model registry at {registry.root}{hint}"
+
+
+def _registry_model(registry: Any, name: str, device: torch.device | str, model_kwargs: Mapping[str, Any] | None):
+    from zoo._weights import WeightsError, load_into
+    from zoo.hub.checks import check_kind
+    from zoo.hub.errors import RegistryError
+    from zoo.hub.rebuild import build_from_card
+
+    card, state, path = registry.read(name, True)
+    check_kind(card, "model")
+    if model_kwargs:
+        # The card keeps the input pipeline and the SNE apart from the network's options: a keyword for those
+        # replaces the card's record (build_from_card would let the record win).
+        extra = dict(model_kwargs)
+        inputs = {**card.input, **{k: extra.pop(k) for k in ("rgb_normalization", "depth_scale") if k in extra}}
+        sne = extra.pop("sne", card.sne)
+        card = dataclasses.replace(card, model_kwargs={**card.model_kwargs, **extra}, input=inputs, sne=sne)
+    model = build_from_card(card)
+    try:
+        load_into(model.net, state, source=f"registry entry {card.name!r} ({path})")
+    except WeightsError as exc:
+        raise RegistryError(str(exc)) from exc
+    model.card = card
+    config = card.training.get("config")
+    cfg = TrainConfig.from_dict(config) if isinstance(config, Mapping) else None
+    size = card.input.get("size")
+    epoch = card.training.get("epoch")
+    return InferenceModel(
+        model=model.to(device).eval(),
+        size=(int(size[0]), int(size[1])) if size else None,
+        amp=cfg.amp if cfg is not None else "off",
+        recipe=card.training.get("recipe") or card.dataset,
+        source=f"registry entry {card.name!r}",
+        epoch=int(epoch) if epoch is not None else None,
+        config=cfg,
+    )

@@ -6,14 +6,21 @@ Output folders under ``out``:
   benchmark expects for perspective results (``um_000000`` -> ``um_road_000000.png``; other data sets keep the
   frame name). This is the input a bird's-eye-view transform / benchmark submission writer takes.
 - ``label/``: the predicted label (``p >= 0.5``) as 0 / 255 uint8 PNG.
-- ``overlay/`` (frames with ground truth): the image with true positives green, false negatives red and false
-  positives blue, as in the paper's figures.
+- ``overlay/``: with ground truth, the image with true positives green, false negatives red and false positives
+  blue, as in the paper's figures; without ground truth, the predicted freespace tinted green.
 - ``normals/`` (``sne-*`` setups): the SNE's normals, coloured ``(1 + n) / 2`` as in the paper.
+
+The frames come from a data folder (KITTI, SYNTHIA-SF, R2D: :func:`predict`'s ``input_root``) or from files given one
+by one (:class:`FrameTriples`: colour image, depth map and camera file per frame, or folders of them). The model is
+an engine checkpoint, a run folder, or a name of the zoo's local registry (:func:`~sne_kornia.engine.build.load_model`).
 """
 
 from __future__ import annotations
 
 import os
+import sys
+import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,18 +30,31 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
+from sne_kornia.data.dataset import FrameFiles, RoadDataset
 from sne_kornia.io import write_image, write_rgb
 from sne_kornia.metrics import IGNORE_INDEX
 
-from .build import model_from_checkpoint
+from .build import load_model
 from .loaders import resize_sample
 from .precision import autocast_for
 
-__all__ = ["kitti_result_name", "overlay_errors", "predict", "predict_dataset"]
+__all__ = [
+    "FrameTriples",
+    "existing_results",
+    "kitti_result_name",
+    "overlay_errors",
+    "overlay_prediction",
+    "predict",
+    "predict_dataset",
+]
 
 TP_COLOR = (0, 255, 0)
 FN_COLOR = (255, 0, 0)
 FP_COLOR = (0, 0, 255)
+OUTPUT_FOLDERS = ("prob", "label", "overlay", "normals")
+RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+DEPTH_SUFFIXES = (".png", ".npy")
+CALIB_SUFFIXES = (".txt", ".npy")
 
 
 def kitti_result_name(name: str, gt: str = "road") -> str:
@@ -80,6 +100,110 @@ def overlay_errors(rgb: np.ndarray, pred: np.ndarray, label: np.ndarray, alpha: 
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
+def overlay_prediction(rgb: np.ndarray, pred: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """Tint the predicted freespace green over ``rgb`` (for frames without ground truth).
+
+    Args:
+        rgb: ``(H, W, 3)`` uint8.
+        pred: ``(H, W)`` bool, predicted freespace.
+        alpha: weight of the colour.
+
+    Example:
+        >>> overlay_prediction(np.zeros((1, 2, 3), np.uint8), np.array([[True, False]]), alpha=1.0)[0].tolist()
+        [[0, 255, 0], [0, 0, 0]]
+    """
+    if rgb.shape[:2] != pred.shape:
+        raise ValueError(f"overlay_prediction: shapes differ: rgb {rgb.shape}, pred {pred.shape}")
+    out = rgb.astype(np.float32)
+    out[pred] = (1 - alpha) * out[pred] + alpha * np.asarray(TP_COLOR, np.float32)
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def _files(path: Path, suffixes: tuple[str, ...], what: str) -> list[Path]:
+    if path.is_dir():
+        found = sorted(f for f in path.iterdir() if f.is_file() and f.suffix.lower() in suffixes)
+        if not found:
+            raise FileNotFoundError(f"{what} folder {path} holds no {' / '.join(suffixes)} files")
+        return found
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    return [path]
+
+
+class FrameTriples(RoadDataset):
+    """Frames given as files: a colour image, a depth map and a camera file each (no data-set layout needed).
+
+    Args:
+        rgb: a colour image (8- or 16-bit PNG, JPEG) or a folder of them.
+        depth: the depth map of each image (16-bit PNG in millimetres, ``0`` = no depth, or ``.npy`` in metres) or
+            a folder of them named like the images (``rgb/a.png`` <-> ``depth/a.png``).
+        calib: one camera file for every frame, or a folder of them named like the images: a 3x3 matrix as text
+            or ``.npy``, or a KITTI calib file (its ``P<camera>`` gives the matrix).
+        camera: the KITTI camera index read from calib files (default 2, the left colour camera).
+
+    Raises:
+        FileNotFoundError: a file or folder is missing, or a frame has no depth / camera file (named).
+        ValueError: a folder of images with a single depth file.
+
+    Samples are as the data sets' (:mod:`sne_kornia.data.sample`), without ``label``.
+    """
+
+    def __init__(
+        self, rgb: str | os.PathLike, depth: str | os.PathLike, calib: str | os.PathLike, *, camera: int = 2
+    ) -> None:
+        rgb, depth, calib = Path(rgb), Path(depth), Path(calib)
+        images = _files(rgb, RGB_SUFFIXES, "colour image")
+        if rgb.is_dir() != depth.is_dir():
+            raise ValueError(f"--rgb {rgb} and --depth {depth} must both be files or both be folders (named alike)")
+        depths = _files(depth, DEPTH_SUFFIXES, "depth map")
+        by_stem = {f.stem: f for f in depths}
+        frames = []
+        for image in images:
+            d = by_stem.get(image.stem) if depth.is_dir() else depths[0]
+            if d is None:
+                raise FileNotFoundError(f"no depth map for {image} in {depth} (looked for {image.stem}.png / .npy)")
+            frames.append(FrameFiles(image.stem, image, d, calib=self._calib_of(image, calib)))
+        super().__init__(frames)
+        self.camera = camera
+
+    @staticmethod
+    def _calib_of(image: Path, calib: Path) -> Path:
+        if not calib.is_dir():
+            if not calib.is_file():
+                raise FileNotFoundError(f"camera file not found: {calib}")
+            return calib
+        for suffix in CALIB_SUFFIXES:
+            if (calib / f"{image.stem}{suffix}").is_file():
+                return calib / f"{image.stem}{suffix}"
+        raise FileNotFoundError(f"no camera file for {image} in {calib} (looked for {image.stem}.txt / .npy)")
+
+    def load_frame(self, frame: FrameFiles) -> dict[str, Any]:
+        from sne_kornia.data.checks import check_sizes, read_file, sample_camera_matrix
+        from sne_kornia.data.sample import to_sample
+        from sne_kornia.io import read_camera_matrix, read_depth, read_rgb
+
+        rgb = read_file(read_rgb, frame.rgb, "colour image")
+        depth = read_file(read_depth, frame.depth, "depth map")
+        check_sizes({frame.rgb: rgb.shape[:2], frame.depth: depth.shape[:2]})
+        k = read_file(lambda p: read_camera_matrix(p, camera=self.camera), frame.calib, "camera file")
+        return to_sample(rgb, depth, sample_camera_matrix(k, frame.calib), frame.name)
+
+
+def existing_results(out_dir: str | os.PathLike) -> list[Path]:
+    """The files under ``out_dir``'s result folders (``prob/``, ``label/``, ``overlay/``, ``normals/``), sorted."""
+    out = Path(out_dir)
+    return sorted(f for sub in OUTPUT_FOLDERS if (out / sub).is_dir() for f in (out / sub).iterdir() if f.is_file())
+
+
+def _check_out_dir(out_dir: Path, overwrite: bool) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"output {out_dir} exists and is not a folder")
+    found = [] if overwrite else existing_results(out_dir)
+    if found:
+        more = f" and {len(found) - 1} more" if len(found) > 1 else ""
+        raise ValueError(f"output folder {out_dir} holds results ({found[0]}{more}); pass --overwrite to replace them")
+
+
 class _Originals(Dataset):
     """Network-size inputs plus the original image and label as numpy arrays (kept out of tensor stacking)."""
 
@@ -115,24 +239,34 @@ def predict_dataset(
     batch_size: int = 1,
     workers: int = 0,
     normals: bool = True,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``model`` over ``dataset`` at ``size`` and write the maps (see the module docstring) under ``out_dir``.
 
+    Args:
+        size: the network input size ``(H, W)``; the maps are written at each frame's size on disk.
+        overwrite: write into a folder that holds results already (else a ValueError names one of them).
+        progress: a progress bar on a terminal; a plain line about every tenth of the frames otherwise (logs).
+
     Returns:
-        ``{"frames": n, "out": out_dir, "folders": [...]}``.
+        ``{"frames": n, "out": out_dir, "folders": [...], "seconds": s, "frames_per_second": f}``, the time being
+        that of the loop (reading, the network, writing), not of loading the model.
     """
     from sne_kornia.data import collate
     from sne_kornia.viz import normals_to_rgb
 
     device = torch.device(device)
     out = Path(out_dir)
+    _check_out_dir(out, overwrite)
     model = model.to(device).eval()
     sne = getattr(model, "sne", None) if normals else None
     loader = DataLoader(_Originals(dataset, size), batch_size=batch_size, num_workers=workers, collate_fn=collate)
-    folders = {"prob", "label"}
-    frames = 0
-    for batch in tqdm(loader, desc="predict", disable=not progress, dynamic_ncols=True):
+    folders = {"prob", "label", "overlay"}
+    total, frames, next_line = len(dataset), 0, 0  # type: ignore[arg-type]
+    bar = progress and sys.stderr.isatty()
+    start = time.perf_counter()
+    for batch in tqdm(loader, desc="predict", disable=not bar, dynamic_ncols=True):
         inputs = {k: batch[k].to(device) for k in ("rgb", "depth", "camera_matrix")}
         ctx, _ = autocast_for(device, amp)
         with ctx:
@@ -147,9 +281,10 @@ def predict_dataset(
             pred = prob >= 0.5
             write_image(out / "label" / file, pred.astype(np.uint8) * 255)
             if "label_original" in batch:
-                folders.add("overlay")
                 overlay = overlay_errors(batch["rgb_original"][i], pred, batch["label_original"][i])
-                write_rgb(out / "overlay" / file, overlay)
+            else:
+                overlay = overlay_prediction(batch["rgb_original"][i], pred)
+            write_rgb(out / "overlay" / file, overlay)
             if sne is not None:
                 folders.add("normals")
                 depth = torch.from_numpy(batch["depth_original"][i])[None].to(device)
@@ -158,7 +293,18 @@ def predict_dataset(
                 img = normals_to_rgb(n, out_dtype=torch.uint8)[0].permute(1, 2, 0).cpu().numpy()
                 write_rgb(out / "normals" / f"{name}.png", img)
             frames += 1
-    return {"frames": frames, "out": str(out), "folders": sorted(folders)}
+        if progress and not bar and (frames >= next_line or frames == total):
+            rate = frames / max(time.perf_counter() - start, 1e-9)
+            print(f"predict: {frames}/{total} frames ({rate:.2f} frames/s)", file=sys.stderr, flush=True)
+            next_line = frames + max(1, total // 10)
+    seconds = time.perf_counter() - start
+    return {
+        "frames": frames,
+        "out": str(out),
+        "folders": sorted(folders),
+        "seconds": seconds,
+        "frames_per_second": frames / seconds if seconds > 0 else float("inf"),
+    }
 
 
 def _input_dataset(root: Path, fmt: str, split: str | None) -> Dataset:
@@ -183,45 +329,71 @@ _FORMAT_OF_RECIPE = {"kitti": "kitti", "synthetic": "kitti", "synthia": "synthia
 
 
 def predict(
-    checkpoint: str | os.PathLike,
-    input_root: str | os.PathLike,
+    model: str | os.PathLike,
+    input_root: str | os.PathLike | None,
     out_dir: str | os.PathLike,
     *,
+    frames: Sequence[str | os.PathLike] | None = None,
+    camera: int = 2,
     input_format: str | None = None,
     split: str | None = None,
+    size: tuple[int, int] | None = None,
+    model_kwargs: dict[str, Any] | None = None,
     device: str | None = None,
     batch_size: int = 1,
     workers: int = 0,
     normals: bool = True,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Predict every frame under ``input_root`` with a checkpoint and write the maps under ``out_dir``.
+    """Predict every frame of a data folder, or of files given one by one, and write the maps under ``out_dir``.
 
     Args:
-        checkpoint: an engine checkpoint or run folder.
-        input_root: a data folder: KITTI ``data_road`` (with ``--split``, default ``testing`` when present) or
-            one of its split folders; SYNTHIA-SF; R2D (root + split, or a split folder).
+        model: an engine checkpoint, a run folder (its ``best.pt``) or a registry name (``sne-kornia zoo list``).
+        input_root: a data folder: KITTI ``data_road`` (with ``split``, default ``testing`` when present) or one
+            of its split folders; SYNTHIA-SF; R2D (root + split, or a split folder). ``None`` with ``frames``.
+        frames: instead of ``input_root``, ``(rgb, depth, calib)`` files or folders (see :class:`FrameTriples`).
+        camera: the KITTI camera index read from the calib files of ``frames``.
         input_format: ``kitti``, ``synthia`` or ``r2d`` (default: from the run's recipe).
+        size: the network input size ``(H, W)`` (default: the one the model was trained at; registry entries
+            without one need it).
+        model_kwargs: :func:`zoo.create_model` keywords merged over the model's own.
+        device: default CUDA when available.
         normals: also write the normals of ``sne-*`` models.
+        overwrite: replace the results in ``out_dir`` (else a folder with results is refused).
+
+    Returns:
+        see :func:`predict_dataset`, plus ``"model"``: where the model came from.
     """
+    if (input_root is None) == (frames is None):
+        raise ValueError("give either a data folder (input_root) or frames=(rgb, depth, calib), not both or neither")
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    model, cfg, _ = model_from_checkpoint(checkpoint, dev)
-    fmt = input_format or _FORMAT_OF_RECIPE.get(cfg.recipe or "kitti", "kitti")
-    root = Path(input_root)
-    if not root.exists():
-        raise FileNotFoundError(f"input folder not found: {root}")
-    dataset = _input_dataset(root, fmt, split)
-    if cfg.size is None:
-        raise ValueError("the checkpoint's configuration has no network size")
-    return predict_dataset(
-        model,
+    _check_out_dir(Path(out_dir), overwrite)  # before the model is loaded: a refusal costs nothing
+    if frames is not None:
+        if len(frames) != 3:
+            raise ValueError(f"frames must be (rgb, depth, calib), got {len(frames)} item(s)")
+        dataset: Dataset = FrameTriples(*frames, camera=camera)
+    loaded = load_model(model, dev, model_kwargs=model_kwargs)
+    if input_root is not None:
+        root = Path(input_root)
+        if not root.exists():
+            raise FileNotFoundError(f"input folder not found: {root}")
+        fmt = input_format or _FORMAT_OF_RECIPE.get(loaded.recipe or "kitti", "kitti")
+        dataset = _input_dataset(root, fmt, split)
+    size = size or loaded.size
+    if size is None:
+        raise ValueError(f"{loaded.source} records no network input size: give one (--size HxW)")
+    info = predict_dataset(
+        loaded.model,
         dataset,
         out_dir,
-        cfg.size,
+        size,
         device=dev,
-        amp=cfg.amp,
+        amp=loaded.amp,
         batch_size=batch_size,
         workers=workers,
         normals=normals,
+        overwrite=overwrite,
         progress=progress,
     )
+    return {**info, "model": loaded.source}
