@@ -20,7 +20,26 @@ from .distributed import DistInfo, cleanup_distributed, init_distributed
 from .loaders import ResizeSample, TransformedDataset, make_eval_loader, to_device
 from .precision import autocast_for
 
-__all__ = ["evaluate", "evaluate_model", "recipe_split"]
+__all__ = ["NonFiniteLogitsError", "evaluate", "evaluate_model", "recipe_split"]
+
+
+class NonFiniteLogitsError(ValueError):
+    """The model's logits hold NaN or infinities: scores would be silently wrong (NaN is counted as class 0)."""
+
+
+def _frames_of(batch: dict[str, Any], rows: list[int]) -> str:
+    names = batch.get("name")
+    if isinstance(names, (list, tuple)) and len(names) > max(rows, default=-1):
+        return ", ".join(str(names[i]) for i in rows[:5]) + (" ..." if len(rows) > 5 else "")
+    return f"rows {rows[:5]} of the batch"
+
+
+def _non_finite_error(source: str, desc: str, values: int, frames: int, where: str = "") -> NonFiniteLogitsError:
+    return NonFiniteLogitsError(
+        f"{desc}: {source} gives non-finite logits ({values} NaN/inf values in {frames} frames{where}); "
+        "its scores would be meaningless. The weights are broken (training diverged: use an earlier checkpoint "
+        "or a lower --lr) or --amp overflowed (try --amp off)"
+    )
 
 
 @torch.no_grad()
@@ -33,17 +52,28 @@ def evaluate_model(
     channels_last: bool = False,
     progress: bool = False,
     desc: str = "eval",
+    source: str | None = None,
 ) -> dict[str, Any]:
     """Pool a confusion matrix over ``loader`` (summed over processes under DDP) and return the five metrics.
 
     Logits are compared with the labels of the batch (bilinearly resized to the label size if they differ), so
     the scores are at the resolution the loader delivers.
+
+    Args:
+        source: what is scored, named in errors (a checkpoint path; default: the model's class name).
+
+    Raises:
+        NonFiniteLogitsError: a logit is NaN or infinite (naming ``source`` and the frames). Alone, at the first
+            such batch; under DDP after the pass, on every process (a lone rank must not leave the collectives).
     """
     device = torch.device(device)
     was_training = model.training
     model.eval()
     cm = ConfusionMatrix(ignore_index=IGNORE_INDEX, device=device)
-    frames = torch.zeros((), dtype=torch.int64, device=device)
+    source = source or f"the model ({type(model).__name__})"
+    distributed = torch.distributed.is_available() and torch.distributed.is_initialized()
+    # frames, frames with a non-finite logit, non-finite values: one tensor, one all_reduce
+    counts = torch.zeros(3, dtype=torch.int64, device=device)
     bar = tqdm(loader, desc=desc, leave=False, disable=not progress, dynamic_ncols=True)
     for batch in bar:
         if "label" not in batch:
@@ -53,17 +83,30 @@ def evaluate_model(
         with ctx:
             logits = model(batch)
         logits = logits.float()
+        bad = ~torch.isfinite(logits)
+        bad_rows = bad.flatten(1).any(dim=1) if logits.ndim > 1 else bad
+        if not distributed and bool(bad_rows.any()):
+            rows = torch.nonzero(bad_rows).flatten().tolist()
+            model.train(was_training)
+            raise _non_finite_error(source, desc, int(bad.sum()), len(rows), f": {_frames_of(batch, rows)}")
+        counts[1] += bad_rows.sum()
+        counts[2] += bad.sum()
+        # the pass goes on under DDP (see Raises): non-finite values must not reach the range check as classes
+        logits = torch.nan_to_num(logits, nan=0.0, posinf=0.0, neginf=0.0) if distributed else logits
         label = batch["label"]
         if logits.shape[-2:] != label.shape[-2:]:
             logits = F.interpolate(logits, size=label.shape[-2:], mode="bilinear", align_corners=False)
         cm.update(logits, label)
-        frames += label.shape[0]
+        counts[0] += label.shape[0]
     cm.reduce_()
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        torch.distributed.all_reduce(frames)
+    if distributed:
+        torch.distributed.all_reduce(counts)
     model.train(was_training)
+    frames, bad_frames, bad_values = (int(c) for c in counts)
+    if bad_frames:
+        raise _non_finite_error(source, desc, bad_values, bad_frames, f" of {frames}, over all processes")
     metrics = cm.compute()
-    metrics["frames"] = int(frames)
+    metrics["frames"] = frames
     return metrics
 
 
@@ -118,9 +161,15 @@ def evaluate(
             dataset = TransformedDataset(dataset, ResizeSample(cfg.size)) if cfg.size else dataset
         loader = make_eval_loader(dataset, batch_size or cfg.eval_batch_size or 1, info, workers)
         metrics = evaluate_model(
-            model, loader, info.device, amp=cfg.amp, progress=progress and info.is_main, desc=f"evaluate {split}"
+            model,
+            loader,
+            info.device,
+            amp=cfg.amp,
+            progress=progress and info.is_main,
+            desc=f"evaluate {split}",
+            source=f"checkpoint {ckpt.get('path', checkpoint)}",
         )
     finally:
         cleanup_distributed(info)
-    metrics.update(split=split, checkpoint=str(Path(ckpt["path"])), epoch=int(ckpt["epoch"]))
+    metrics.update(split=split, checkpoint=str(Path(ckpt.get("path", checkpoint))), epoch=int(ckpt["epoch"]))
     return metrics
