@@ -24,65 +24,19 @@ from zoo.architectures import register_model
 from zoo.nets._checks import check_channels, check_inputs, check_num_classes
 from zoo.nets._layers import conv_bn_relu
 from zoo.nets.encoders.timm_features import TimmEncoder
+from zoo.nets.layers.aspp import (
+    ImagePooling,
+    aspp_rates,
+    atrous_branches,
+    refine_convs,
+    separable_conv_bn_relu,
+)
 
+# aspp_rates and separable_conv_bn_relu live in zoo.nets.layers.aspp with the other ASPP pieces GSCNN shares; they
+# stay importable from here.
 __all__ = ["ASPP", "DeepLabV3Plus", "DeepLabV3PlusDecoder", "aspp_rates", "separable_conv_bn_relu"]
 
 _PAPER = "Chen et al., Encoder-Decoder with Atrous Separable Convolution for Semantic Image Segmentation, ECCV 2018"
-
-
-def aspp_rates(output_stride: int) -> tuple[int, int, int]:
-    """The atrous rates of the three 3x3 ASPP branches: (6, 12, 18) at output stride 16, doubled at 8.
-
-    Example:
-        >>> aspp_rates(16), aspp_rates(8)
-        ((6, 12, 18), (12, 24, 36))
-    """
-    if output_stride not in (8, 16):
-        raise ValueError(f"output_stride must be 8 or 16, got {output_stride!r}")
-    return (6, 12, 18) if output_stride == 16 else (12, 24, 36)
-
-
-def separable_conv_bn_relu(in_channels: int, out_channels: int, dilation: int = 1) -> nn.Sequential:
-    """An atrous separable 3x3 convolution as DeepLabv3+ uses it: depthwise 3x3 (dilated), BN, ReLU, then
-    pointwise 1x1, BN, ReLU; no biases (the BNs shift).
-
-    Example:
-        >>> [type(m).__name__ for m in separable_conv_bn_relu(8, 4, dilation=6)]
-        ['Conv2d', 'BatchNorm2d', 'ReLU', 'Conv2d', 'BatchNorm2d', 'ReLU']
-    """
-    return nn.Sequential(
-        nn.Conv2d(in_channels, in_channels, 3, padding=dilation, dilation=dilation, groups=in_channels, bias=False),
-        nn.BatchNorm2d(in_channels),
-        nn.ReLU(inplace=True),
-        *conv_bn_relu(in_channels, out_channels, 1),
-    )
-
-
-def _conv3x3(in_channels: int, out_channels: int, dilation: int, separable: bool) -> nn.Sequential:
-    if separable:
-        return separable_conv_bn_relu(in_channels, out_channels, dilation)
-    return nn.Sequential(*conv_bn_relu(in_channels, out_channels, 3, dilation=dilation))
-
-
-class _ImagePooling(nn.Module):
-    """ASPP's image-level branch: global average pooling, 1x1 conv, BN, ReLU, broadcast back to (H, W).
-
-    Its batch norm sees one value per channel and sample, so training needs a batch of at least 2.
-    """
-
-    def __init__(self, in_channels: int, out_channels: int) -> None:
-        super().__init__()
-        self.pool = nn.AdaptiveAvgPool2d(1)
-        self.proj = nn.Sequential(*conv_bn_relu(in_channels, out_channels, 1))
-
-    def forward(self, x: Tensor) -> Tensor:
-        if self.training and x.shape[0] == 1:
-            raise ValueError(
-                "DeepLabv3+ training needs a batch of at least 2 samples: the batch norm of the ASPP "
-                "image-pooling branch sees one value per channel and sample (eval() works with 1)"
-            )
-        # Bilinear interpolation of a 1x1 map is a constant: expand is the same, without the work.
-        return self.proj(self.pool(x)).expand(-1, -1, x.shape[-2], x.shape[-1])
 
 
 class ASPP(nn.Module):
@@ -121,9 +75,10 @@ class ASPP(nn.Module):
         self.rates = tuple(int(r) for r in rates)
         self.separable = bool(separable)
         self.branches = nn.ModuleList(
-            [nn.Sequential(*conv_bn_relu(in_channels, out_channels, 1))]
-            + [_conv3x3(in_channels, out_channels, r, self.separable) for r in self.rates]
-            + [_ImagePooling(in_channels, out_channels)]
+            [
+                *atrous_branches(in_channels, out_channels, self.rates, self.separable),
+                ImagePooling(in_channels, out_channels, "DeepLabv3+"),
+            ]
         )
         self.project = nn.Sequential(
             nn.Sequential(*conv_bn_relu(5 * out_channels, out_channels, 1)), nn.Dropout(dropout)
@@ -160,10 +115,7 @@ class DeepLabV3PlusDecoder(nn.Module):
     ) -> None:
         super().__init__()
         self.low_level = nn.Sequential(*conv_bn_relu(low_level_channels, low_level_out, 1))
-        self.refine = nn.Sequential(
-            _conv3x3(aspp_channels + low_level_out, out_channels, 1, separable),
-            _conv3x3(out_channels, out_channels, 1, separable),
-        )
+        self.refine = nn.Sequential(*refine_convs(aspp_channels + low_level_out, out_channels, separable))
 
     def forward(self, aspp_out: Tensor, low_level: Tensor) -> Tensor:
         # size= instead of scale_factor=4 keeps odd input sizes aligned with the skip.

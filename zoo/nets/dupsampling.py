@@ -30,6 +30,7 @@ from zoo.architectures import register_model
 from zoo.nets._checks import check_channels, check_inputs, check_num_classes
 from zoo.nets._layers import conv_bn_relu, init_conv_bn
 from zoo.nets.encoders.timm_features import TimmEncoder
+from zoo.nets.layers.aspp import refine_convs
 from zoo.nets.layers.dupsample import DUpsample
 
 __all__ = ["DUpsampling"]
@@ -119,10 +120,7 @@ class DUpsampling(nn.Module):
             nn.Sequential(*conv_bn_relu(channels[i], low_level_channels, 1)) for i in self.fuse_levels
         )
         fused = channels[-1] + low_level_channels * len(self.fuse_levels)
-        self.decoder = nn.Sequential(
-            nn.Sequential(*conv_bn_relu(fused, decoder_channels, 3)),
-            nn.Sequential(*conv_bn_relu(decoder_channels, decoder_channels, 3)),
-        )
+        self.decoder = nn.Sequential(*refine_convs(fused, decoder_channels))
         self.code = nn.Conv2d(decoder_channels, code_channels, 1)
         self.dupsample = DUpsample(self.num_classes, output_stride, code_channels)
         # log T: the temperature stays positive whatever the optimiser does; T = 1 at the start.

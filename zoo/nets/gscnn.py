@@ -34,6 +34,7 @@ from zoo.architectures import register_model
 from zoo.nets._checks import check_channels, check_inputs, check_num_classes
 from zoo.nets._layers import conv_bn_relu, init_conv_bn
 from zoo.nets.encoders.timm_features import TimmEncoder
+from zoo.nets.layers.aspp import aspp_rates, atrous_branches, image_pooling, refine_convs
 from zoo.nets.layers.canny import CANNY_THRESHOLDS, canny_edges, check_value_range
 from zoo.nets.layers.gated_conv import GatedSpatialConv2d
 from zoo.nets.losses.boundary import balanced_bce_with_logits, edge_attention_loss, label_boundaries
@@ -73,21 +74,12 @@ class EdgeASPP(nn.Module):
         self.rates = tuple(int(r) for r in rates)
         self.image_pool = nn.Sequential(*conv_bn_relu(in_channels, out_channels, 1))
         self.edge = nn.Sequential(*conv_bn_relu(1, out_channels, 1))
-        self.branches = nn.ModuleList(
-            [nn.Sequential(*conv_bn_relu(in_channels, out_channels, 1))]
-            + [nn.Sequential(*conv_bn_relu(in_channels, out_channels, 3, dilation=r)) for r in self.rates]
-        )
+        self.branches = nn.ModuleList(atrous_branches(in_channels, out_channels, self.rates))
         self.out_channels = 6 * out_channels
 
     def forward(self, x: Tensor, edge: Tensor) -> Tensor:
-        if self.training and x.shape[0] == 1:
-            raise ValueError(
-                "GSCNN training needs a batch of at least 2 samples: the batch norm of the ASPP image-pooling "
-                "branch sees one value per channel and sample (eval() works with 1)"
-            )
-        h, w = x.shape[-2:]
-        pooled = self.image_pool(F.adaptive_avg_pool2d(x, 1)).expand(-1, -1, h, w)
-        edge = self.edge(_resize(edge.to(x.dtype), (h, w)))
+        pooled = image_pooling(x, self.image_pool, "GSCNN")
+        edge = self.edge(_resize(edge.to(x.dtype), x.shape[-2:]))
         return torch.cat([pooled, edge, *(branch(x) for branch in self.branches)], dim=1)
 
 
@@ -221,14 +213,11 @@ class GSCNN(nn.Module):
         self.size_divisor = self.encoder.reduction
         self.shape_stream = ShapeStream(channels[0], channels[-3:])
         self.fusion = nn.Conv2d(2, 1, 1, bias=False)  # boundary probabilities and Canny edges -> one map
-        rates = (12, 24, 36) if output_stride == 8 else (6, 12, 18)
-        self.aspp = EdgeASPP(channels[-1], aspp_channels, rates)
+        self.aspp = EdgeASPP(channels[-1], aspp_channels, aspp_rates(output_stride))
         self.aspp_project = nn.Conv2d(self.aspp.out_channels, aspp_channels, 1, bias=False)
         self.low_project = nn.Conv2d(self.encoder.low_channels, 48, 1, bias=False)
         self.decoder = nn.Sequential(
-            nn.Sequential(*conv_bn_relu(aspp_channels + 48, aspp_channels, 3)),
-            nn.Sequential(*conv_bn_relu(aspp_channels, aspp_channels, 3)),
-            nn.Conv2d(aspp_channels, num_classes, 1, bias=False),
+            *refine_convs(aspp_channels + 48, aspp_channels), nn.Conv2d(aspp_channels, num_classes, 1, bias=False)
         )
         for module in (self.shape_stream, self.fusion, self.aspp, self.aspp_project, self.low_project, self.decoder):
             init_conv_bn(module)
