@@ -186,7 +186,7 @@ def test_compare_matrix_table_radar_and_rerun_skips(tmp_path, data_root, capsys,
     # a kept cell of another budget is not mixed into a new table
     argv[argv.index("--epochs") + 1] = "2"
     assert main(argv) == 2
-    assert "another budget" in capsys.readouterr().err
+    assert "trained otherwise" in capsys.readouterr().err
 
 
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys):

@@ -28,9 +28,17 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="early-stopping patience in epochs on the validation F-score (0: off)",
     )
-    p.add_argument("--lr", type=float, default=None, help="SGD learning rate (default 0.001, the paper's)")
+    p.add_argument(
+        "--max-steps", type=int, default=None, help="step budget: stop after this many optimiser steps in all"
+    )
+    p.add_argument("--optimizer", choices=("sgd", "adamw"), default=None, help="optimiser (default sgd, the paper's)")
+    p.add_argument("--lr", type=float, default=None, help="(peak) learning rate (default 0.001, the paper's)")
     p.add_argument("--momentum", type=float, default=None, help="SGD momentum (default 0.9)")
-    p.add_argument("--weight-decay", type=float, default=None, help="SGD weight decay (default 5e-4)")
+    p.add_argument("--weight-decay", type=float, default=None, help="weight decay (default 5e-4)")
+    p.add_argument(
+        "--warmup-steps", type=int, default=None, help="linear warm-up steps from lr/100 before the schedule"
+    )
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None, help="torch.compile the network")
     p.add_argument(
         "--schedule",
         choices=("none", "poly", "step", "cosine"),
@@ -111,10 +119,14 @@ _FIELDS = (
     "batch_size",
     "eval_batch_size",
     "patience",
+    "max_steps",
+    "optimizer",
     "lr",
     "momentum",
     "weight_decay",
     "schedule",
+    "warmup_steps",
+    "compile",
     "seed",
     "workers",
     "amp",

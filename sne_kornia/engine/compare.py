@@ -38,23 +38,25 @@ def _cell_result(run_dir: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-_BUDGET = ("recipe", "epochs", "steps_per_epoch", "seed", "size", "batch_size", "lr", "schedule", "patience")
+#: Fields that do not change a cell's result; every other field of the configuration keys a kept cell.
+_NOT_BUDGET = ("run_dir", "runs_root", "overwrite", "progress", "device", "workers", "register_as", "data_root")
 
 
 def _check_budget(run_dir: Path, wanted: TrainConfig) -> None:
-    """A kept cell must have been trained under the budget asked for now, else the table would mix budgets."""
+    """A kept cell must have been trained as asked now (network, backbone, options, budget, seed...), else the
+    table would mix cells of different studies."""
     saved_path = run_dir / "config.json"
     if not saved_path.is_file():
         return
-    saved = TrainConfig.load(saved_path)
+    saved, asked = TrainConfig.load(saved_path).to_dict(), wanted.to_dict()
     diffs = [
-        f"{k}: kept {getattr(saved, k)!r} vs asked {getattr(wanted, k)!r}"
-        for k in _BUDGET
-        if getattr(saved, k) != getattr(wanted, k)
+        f"{k}: kept {saved.get(k)!r} vs asked {asked.get(k)!r}"
+        for k in sorted(set(saved) | set(asked))
+        if k not in _NOT_BUDGET and saved.get(k) != asked.get(k) and not (k == "epochs" and asked.get("max_steps"))
     ]
     if diffs:
         raise ValueError(
-            f"compare: the kept run {run_dir} was trained under another budget ({'; '.join(diffs)}); "
+            f"compare: the kept run {run_dir} was trained otherwise ({'; '.join(diffs)}); "
             "use another output folder, or delete that run to train it again"
         )
 

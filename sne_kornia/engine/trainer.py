@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 from sne_kornia.metrics import IGNORE_INDEX
 
 from .build import build_model
-from .checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint
+from .checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint, sweep_stale_temporaries
 from .config import TrainConfig
 from .distributed import DistInfo, barrier, cleanup_distributed, init_distributed, on_main
 from .evaluate import evaluate_model
@@ -157,6 +157,7 @@ def _prepare_run_dir(cfg: TrainConfig) -> Path:
             "or --overwrite to start it again"
         )
     run_dir.mkdir(parents=True, exist_ok=True)
+    sweep_stale_temporaries(run_dir)  # a killed run's half-written checkpoints
     if cfg.overwrite:
         for name in ("best.pt", "last.pt", "metrics.jsonl", "metrics.csv", "result.json"):
             (run_dir / name).unlink(missing_ok=True)
@@ -233,6 +234,8 @@ class Trainer:
             run_dir = Path(resume)
             if not (run_dir / "last.pt").is_file():
                 raise FileNotFoundError(f"cannot resume: {run_dir / 'last.pt'} not found")
+            if self.main:
+                sweep_stale_temporaries(run_dir)
         else:
             run_dir = on_main(lambda: str(_prepare_run_dir(cfg)))
         self.run_dir = Path(run_dir)

@@ -1,0 +1,216 @@
+"""The cells of a with/without-SNE study: its data, the configuration of each cell, its cache key, one run.
+
+A cell is one network x setup x seed (x ablation variant). Its folder ``OUT/cells/<arch>-<setup>-s<seed>-<key>``
+is named by :func:`cell_key`, a digest of everything that changes its result: the resolved training
+configuration (network, backbone, options, SNE settings, optimiser, budget, seed) and the digest of the data it
+trains and is tested on. A cell whose ``cell.json`` exists is done; one with a ``last.pt`` resumes; so a study can
+be killed and continued, and a changed profile retrains only what it changed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .profiles import COUNTERPART, Profile
+
+__all__ = ["Cell", "cell_config", "cell_key", "plan_cells", "prepare_data", "run_cell", "study_datasets"]
+
+#: TrainConfig fields that do not change a cell's result (where it runs, how it reports).
+_NOT_IN_KEY = ("run_dir", "runs_root", "overwrite", "progress", "device", "workers", "register_as", "data_root")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of a study: ``table`` is ``"main"`` or ``"ablation"``; ``variant`` names an ablation option."""
+
+    table: str
+    arch: str
+    setup: str
+    seed: int
+    backbone: str | None = None
+    model_kwargs: tuple[tuple[str, Any], ...] = ()
+    variant: str = ""
+
+    @property
+    def label(self) -> str:
+        return f"{self.arch} {self.variant}".strip()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["model_kwargs"] = dict(self.model_kwargs)
+        return d
+
+
+def plan_cells(profile: Profile, tables: tuple[str, ...] = ("main", "ablation")) -> list[Cell]:
+    """The study's cells in run order: seed by seed (early results cover every network), partners adjacent."""
+    cells: list[Cell] = []
+    if "main" in tables:
+        for seed in profile.seeds:
+            for arch, (spec, setups) in profile.networks.items():
+                kw = tuple(sorted(spec.model_kwargs.items()))
+                cells += [Cell("main", arch, s, seed, spec.backbone, kw) for s in setups]
+    if "ablation" in tables:
+        for seed in profile.ablation_seeds:
+            for entry in profile.ablation:
+                variant = f"{entry['backbone']} {entry['decoder']}"
+                kw = (("decoder", entry["decoder"]),)
+                cells.append(Cell("ablation", "roadseg", entry["setup"], seed, entry["backbone"], kw, variant))
+    return cells
+
+
+def cell_config(profile: Profile, cell: Cell):
+    """The resolved :class:`~sne_kornia.engine.TrainConfig` of a cell (``run_dir`` unset)."""
+    from sne_kornia.engine.config import TrainConfig
+
+    cfg = TrainConfig(
+        recipe=None,
+        arch=cell.arch,
+        setup=cell.setup,
+        backbone=cell.backbone,
+        model_kwargs=dict(cell.model_kwargs),
+        size=profile.data.size,
+        seed=cell.seed,
+        init_shared_from=COUNTERPART.get(cell.setup),
+        **profile.train,
+    )
+    return cfg.resolve()
+
+
+def cell_key(cfg, data_digest: str) -> str:
+    """10 hex digits naming everything that changes a cell's result: its configuration and its data."""
+    d = {k: v for k, v in cfg.to_dict().items() if k not in _NOT_IN_KEY}
+    text = json.dumps({"config": d, "data": data_digest}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+
+def _digest_folder(root: Path) -> str:
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def prepare_data(profile: Profile, out: Path, progress: bool = True) -> dict[str, Any]:
+    """Generate the study's data under ``out/data`` unless it is there; returns its folders and digest.
+
+    The digest covers every file, so data made by another version of the generator gives other cell keys (its
+    cells are not mixed with these). A set is generated into a hidden folder and renamed when complete.
+    """
+    from sne_kornia.synth import generate_dataset
+
+    spec = profile.data
+    root = out / "data"
+    manifest_path = root / "manifest.json"
+    if manifest_path.is_file():
+        manifest = json.loads(manifest_path.read_text())
+        if manifest.get("spec") != spec.to_dict():
+            raise ValueError(
+                f"{root} holds data of another specification ({manifest.get('spec')}); this profile needs "
+                f"{spec.to_dict()}: use another output folder, or delete {root} to generate it anew"
+            )
+        return manifest
+    sets = {
+        "indist": (spec.frames, spec.seed, spec.train_conditions),
+        "shift": (spec.shift_frames, spec.seed + 1, spec.shift_conditions),
+    }
+    root.mkdir(parents=True, exist_ok=True)
+    for name, (n, seed, conditions) in sets.items():
+        final = root / name
+        if final.exists():
+            continue
+        tmp = root / f".{name}.generating-{os.getpid()}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        try:
+            generate_dataset(tmp, n, size=spec.size, seed=seed, conditions=conditions, progress=progress)
+            os.replace(tmp, final)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    manifest = {
+        "spec": spec.to_dict(),
+        "digest": _digest_folder(root / "indist") + _digest_folder(root / "shift"),
+        "indist": str(root / "indist"),
+        "shift": str(root / "shift"),
+    }
+    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def study_datasets(profile: Profile, manifest: dict[str, Any]) -> dict[str, Any]:
+    """``{"train", "val", "test", "shift"}``: the in-distribution pool split by the profile, and the shift set."""
+    from sne_kornia.data import KittiRoad
+    from sne_kornia.data.splits import split_names
+
+    spec = profile.data
+    pool = KittiRoad(manifest["indist"], split="training")
+    parts = split_names(pool.names, spec.val_fraction, spec.test_fraction, seed=spec.split_seed)
+    sets: dict[str, Any] = {k: pool.subset(v) for k, v in parts.items()}
+    sets["shift"] = KittiRoad(manifest["shift"], split="training")
+    return sets
+
+
+def cell_dir(out: Path, cell: Cell, key: str) -> Path:
+    return out / "cells" / f"{cell.arch}-{cell.setup}-s{cell.seed}-{key}"
+
+
+def run_cell(profile: Profile, cell: Cell, out: Path, manifest: dict[str, Any], progress: bool = False) -> dict:
+    """Train (or resume, or read) one cell; score its best checkpoint on the in-distribution and shift tests.
+
+    Returns the cell's record (also written to ``cell.json`` in its folder).
+    """
+    import torch
+
+    from sne_kornia.engine.build import model_from_checkpoint
+    from sne_kornia.engine.distributed import init_distributed
+    from sne_kornia.engine.evaluate import evaluate_model
+    from sne_kornia.engine.loaders import ResizeSample, TransformedDataset, make_eval_loader
+    from sne_kornia.engine.trainer import resume_config, train
+
+    cfg = cell_config(profile, cell)
+    key = cell_key(cfg, manifest["digest"])
+    run_dir = cell_dir(out, cell, key)
+    record_path = run_dir / "cell.json"
+    if record_path.is_file():
+        return json.loads(record_path.read_text())
+    sets = study_datasets(profile, manifest)
+    train_sets = {k: sets[k] for k in ("train", "val", "test")}
+    start = time.perf_counter()
+    if (run_dir / "last.pt").is_file() and not (run_dir / "result.json").is_file():
+        train(resume_config(run_dir, progress=progress), resume=run_dir, datasets=train_sets)
+    elif not (run_dir / "result.json").is_file():
+        train(dataclasses.replace(cfg, run_dir=str(run_dir), overwrite=True, progress=progress), datasets=train_sets)
+    wall = time.perf_counter() - start
+    result = json.loads((run_dir / "result.json").read_text())
+    model, _, ckpt = model_from_checkpoint(run_dir / "best.pt")
+    info = init_distributed("cpu")
+    shift = TransformedDataset(sets["shift"], ResizeSample(tuple(cfg.size)))
+    loader = make_eval_loader(shift, cfg.eval_batch_size, info, 0)
+    with torch.inference_mode():
+        shift_metrics = evaluate_model(model, loader, "cpu", source=str(run_dir / "best.pt"))
+    log = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    record = {
+        **cell.to_dict(),
+        "key": key,
+        "run_dir": str(run_dir),
+        "profile": profile.name,
+        "params": sum(p.numel() for p in model.parameters()),
+        "best_epoch": result["best_epoch"],
+        "val": result["val_metrics"],
+        "test": result["test_metrics"],
+        "shift": shift_metrics,
+        "train_time_s": sum(r.get("epoch_time_s", 0.0) for r in log),
+        "images_per_s": (sum(r["images_per_s"] for r in log) / len(log)) if log else None,
+        "wall_s": wall,
+        "steps": int(ckpt.get("step", 0)),
+        "threads": torch.get_num_threads(),
+    }
+    record_path.write_text(json.dumps(record, indent=2) + "\n")
+    return record

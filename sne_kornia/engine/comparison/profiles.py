@@ -1,0 +1,200 @@
+"""Comparison profiles: everything one with/without-SNE study fixes in advance (data, budget, networks, cells).
+
+A profile is chosen before any test score is seen and is the whole definition of a study: ``sne-kornia compare
+--profile cpu`` runs the ``cpu`` profile (sized for a 2-core CPU), ``--profile paper`` the paper's sizes and
+protocol (for a GPU). Its cells are cached by everything that changes their result (see
+:func:`~sne_kornia.engine.comparison.cells.cell_key`), so changing a profile trains the changed cells only.
+
+The ``cpu`` training settings were chosen on the validation split of generated data (AdamW, one-cycle: linear
+warm-up then cosine, peak lr 3e-3); networks run at reduced, stated widths so the study fits one sitting of a
+2-core machine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["COUNTERPART", "DataSpec", "NetworkSpec", "Profile", "PROFILES", "get_profile"]
+
+#: The setup a with-SNE setup is compared against (its partner: same seed, initial shared layers, data order).
+COUNTERPART = {"sne-depth": "depth", "sne-rgbd": "rgbd", "sne-rgbd-c": "rgbd-c"}
+
+SINGLE_MODAL = ("rgb", "depth", "sne-depth")
+FUSION = ("rgbd", "sne-rgbd")
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """The generated data of a study: one in-distribution pool split train / val / test, one lighting-shift set.
+
+    Args:
+        size: frame size ``(H, W)`` (frames are generated at the network input size).
+        frames: in-distribution frames (conditions ``train_conditions``), split by ``val_fraction`` /
+            ``test_fraction`` with ``split_seed``.
+        shift_frames: frames of the lighting-shift test set (conditions ``shift_conditions``, another seed).
+        seed: the generator's seed (the shift set uses ``seed + 1``).
+    """
+
+    size: tuple[int, int]
+    frames: int
+    shift_frames: int
+    seed: int = 0
+    train_conditions: tuple[str, ...] = ("day", "sunset")
+    shift_conditions: tuple[str, ...] = ("night", "fog", "rain")
+    val_fraction: float = 0.2
+    test_fraction: float = 0.2
+    split_seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "size": list(self.size),
+            "frames": self.frames,
+            "shift_frames": self.shift_frames,
+            "seed": self.seed,
+            "train_conditions": list(self.train_conditions),
+            "shift_conditions": list(self.shift_conditions),
+            "val_fraction": self.val_fraction,
+            "test_fraction": self.test_fraction,
+            "split_seed": self.split_seed,
+        }
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """How a network is built in a study: backbone and options (reduced widths where stated)."""
+
+    backbone: str | None = None
+    model_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        parts = [self.backbone] if self.backbone else []
+        parts += [f"{k}={v}" for k, v in self.model_kwargs.items()]
+        return ", ".join(parts) or "default widths"
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One study.
+
+    Args:
+        name: ``--profile NAME``.
+        description: one line (machine and purpose).
+        data: the generated data.
+        train: :class:`~sne_kornia.engine.TrainConfig` fields shared by every cell (optimiser, schedule, budget).
+        networks: the main matrix: network -> (its spec, its setups).
+        seeds: seeds of every main cell (paired: a with-SNE cell and its partner share the seed).
+        ablation: RoadSeg ablation cells (the paper's Table 3): ``dict(setup=, backbone=, decoder=)`` each.
+        ablation_seeds: seeds of every ablation cell.
+        budget_note: the stated budget of the study (shown in the report).
+    """
+
+    name: str
+    description: str
+    data: DataSpec
+    train: dict[str, Any]
+    networks: dict[str, tuple[NetworkSpec, tuple[str, ...]]]
+    seeds: tuple[int, ...]
+    ablation: tuple[dict[str, Any], ...] = ()
+    ablation_seeds: tuple[int, ...] = (0,)
+    budget_note: str = ""
+
+
+def _ablation(depths: tuple[int, ...], decoders: tuple[str, ...], setups: tuple[str, ...]) -> tuple[dict, ...]:
+    from zoo.nets.roadseg import ablation_cells
+
+    return tuple(ablation_cells(setups=setups, depths=depths, decoders=decoders))
+
+
+def _cpu_profile() -> Profile:
+    single, fusion = SINGLE_MODAL, FUSION
+    return Profile(
+        name="cpu",
+        description="a 2-core CPU in one sitting: 64x224 frames, reduced widths, 300 AdamW steps per cell",
+        data=DataSpec(size=(64, 224), frames=200, shift_frames=40),
+        train={
+            "optimizer": "adamw",
+            "lr": 3e-3,
+            "weight_decay": 1e-4,
+            "schedule": "cosine",
+            "warmup_steps": 30,
+            "max_steps": 300,
+            "batch_size": 8,
+            "eval_batch_size": 8,
+            "patience": 0,
+            "augment": True,
+            "amp": "off",
+        },
+        networks={
+            "deeplabv3plus": (NetworkSpec("resnet18"), single),
+            "unet": (NetworkSpec(model_kwargs={"base_width": 16}), single),
+            "segnet": (NetworkSpec(model_kwargs={"width": 0.25}), single),
+            "denseaspp": (NetworkSpec("densenet_tiny"), single),
+            "gscnn": (NetworkSpec("resnet18", {"aspp_channels": 64}), single),
+            "dupsampling": (NetworkSpec("resnet18", {"decoder_channels": 64}), single),
+            "fusenet": (NetworkSpec(model_kwargs={"width": 0.25}), fusion),
+            "rtfnet": (NetworkSpec("resnet18"), fusion),
+            "mfnet": (NetworkSpec(), fusion),
+            "dacnn": (NetworkSpec(model_kwargs={"width": 0.25, "head_channels": 128}), fusion),
+            "roadseg": (NetworkSpec("resnet18"), fusion),
+        },
+        seeds=(0, 1, 2),
+        # One encoder vs concatenated vs two encoders, x no / sparse / dense skips, at ResNet-18; and the depth of
+        # the encoders (18, 34, 50) in SNE-RGBD with dense skips.
+        ablation=_ablation((18,), ("none", "sparse", "dense"), ("rgbd-c", "sne-rgbd-c", "rgbd", "sne-rgbd"))
+        + _ablation((34, 50), ("dense",), ("sne-rgbd",)),
+        ablation_seeds=(0,),
+        budget_note="300 optimiser steps of batch 8 per cell (2,400 images), validation after each epoch",
+    )
+
+
+def _paper_profile() -> Profile:
+    single, fusion = SINGLE_MODAL, FUSION
+    return Profile(
+        name="paper",
+        description="the paper's protocol for a GPU: KITTI-sized frames, full networks, SGD lr 0.001",
+        data=DataSpec(size=(384, 1248), frames=1000, shift_frames=200),
+        train={
+            "optimizer": "sgd",
+            "lr": 1e-3,
+            "momentum": 0.9,
+            "weight_decay": 5e-4,
+            "schedule": "none",
+            "epochs": 100,
+            "batch_size": 2,
+            "patience": 10,
+            "augment": True,
+            "amp": "auto",
+        },
+        networks={
+            "deeplabv3plus": (NetworkSpec("resnet101"), single),
+            "unet": (NetworkSpec(), single),
+            "segnet": (NetworkSpec(), single),
+            "denseaspp": (NetworkSpec("densenet161"), single),
+            "gscnn": (NetworkSpec("resnet101"), single),
+            "dupsampling": (NetworkSpec("resnet101"), single),
+            "fusenet": (NetworkSpec(), fusion),
+            "rtfnet": (NetworkSpec("resnet152"), fusion),
+            "mfnet": (NetworkSpec(), fusion),
+            "dacnn": (NetworkSpec(), fusion),
+            "roadseg": (NetworkSpec("resnet152"), fusion),
+        },
+        seeds=(0, 1, 2),
+        ablation=_ablation(
+            (18, 34, 50, 101, 152),
+            ("none", "sparse", "dense"),
+            ("rgb", "depth", "sne-depth", "rgbd-c", "sne-rgbd-c", "rgbd", "sne-rgbd"),
+        ),
+        ablation_seeds=(0,),
+        budget_note="at most 100 epochs of batch 2, early stopping after 10 epochs without a better val F-score",
+    )
+
+
+PROFILES = {"cpu": _cpu_profile, "paper": _paper_profile}
+
+
+def get_profile(name: str) -> Profile:
+    """The profile called ``name`` (``cpu`` or ``paper``)."""
+    if name not in PROFILES:
+        raise ValueError(f"unknown comparison profile {name!r}; known: {', '.join(PROFILES)}")
+    return PROFILES[name]()

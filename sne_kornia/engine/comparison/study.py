@@ -1,0 +1,96 @@
+"""Run a study: every planned cell, one after another or in parallel processes, resumable after a kill."""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import multiprocessing
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from .cells import Cell, plan_cells, prepare_data, run_cell
+from .profiles import Profile, get_profile
+
+__all__ = ["run_study", "select_cells"]
+
+
+def select_cells(
+    profile: Profile,
+    tables: Sequence[str] = ("main", "ablation"),
+    archs: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+) -> list[Cell]:
+    """The profile's cells of ``tables``, optionally only some networks or seeds (for a partial sitting)."""
+    unknown = set(tables) - {"main", "ablation"}
+    if unknown:
+        raise ValueError(f"tables must be 'main' and/or 'ablation', got {sorted(unknown)}")
+    cells = plan_cells(profile, tuple(tables))
+    if archs:
+        known = set(profile.networks)
+        bad = [a for a in archs if a not in known]
+        if bad:
+            raise ValueError(f"profile {profile.name!r} has no network {bad}; it has {', '.join(profile.networks)}")
+        cells = [c for c in cells if c.arch in archs]
+    if seeds is not None:
+        cells = [c for c in cells if c.seed in set(seeds)]
+    return cells
+
+
+def _worker_init(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _run_one(profile: Profile, cell: Cell, out: str, manifest: dict[str, Any]) -> dict[str, Any]:
+    return run_cell(profile, cell, Path(out), manifest)
+
+
+def run_study(
+    profile: Profile | str,
+    out: str | os.PathLike,
+    *,
+    tables: Sequence[str] = ("main", "ablation"),
+    archs: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+    jobs: int = 1,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Train every selected cell that is not done yet; returns the records of the cells that are done.
+
+    Args:
+        profile: a :class:`Profile` or its name.
+        out: the study folder (``data/``, ``cells/``); reuse it to continue a study.
+        jobs: cells trained at once, each in its own process with ``cpu_count // jobs`` threads (small networks
+            use two cores better as two one-thread runs than as one two-thread run). ``jobs=1`` runs in this
+            process. A failing cell stops the study with its error; finished cells stay cached.
+    """
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    manifest = prepare_data(profile, out, progress=progress)
+    cells = select_cells(profile, tables, archs, seeds)
+    records: list[dict[str, Any]] = []
+    bar = tqdm(total=len(cells), desc=f"compare --profile {profile.name}", unit="cell", disable=not progress)
+    if jobs == 1:
+        for cell in cells:
+            bar.set_postfix_str(f"{cell.arch}/{cell.setup}/s{cell.seed}")
+            records.append(run_cell(profile, cell, out, manifest, progress=progress))
+            bar.update(1)
+    else:
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+        ctx = multiprocessing.get_context("spawn")
+        with futures.ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(threads,)) as pool:
+            pending = {pool.submit(_run_one, profile, c, str(out), manifest): c for c in cells}
+            for done in futures.as_completed(pending):
+                cell = pending[done]
+                records.append(done.result())
+                bar.set_postfix_str(f"{cell.arch}/{cell.setup}/s{cell.seed}")
+                bar.update(1)
+    bar.close()
+    return records

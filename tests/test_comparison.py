@@ -1,0 +1,173 @@
+"""The with/without-SNE study: profiles, cached cells, pairing, seeds statistics, the report, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from sne_kornia.engine.comparison import (
+    PROFILES,
+    DataSpec,
+    NetworkSpec,
+    Profile,
+    aggregate,
+    cell_config,
+    get_profile,
+    mean_std,
+    plan_cells,
+    run_study,
+    verdict,
+    write_report,
+)
+from sne_kornia.metrics import METRIC_NAMES
+
+
+def tiny_profile(**train) -> Profile:
+    return Profile(
+        name="tiny",
+        description="test",
+        data=DataSpec(size=(32, 96), frames=10, shift_frames=3),
+        train={
+            "optimizer": "adamw",
+            "lr": 3e-3,
+            "max_steps": 3,
+            "batch_size": 2,
+            "warmup_steps": 1,
+            "schedule": "cosine",
+            "augment": False,
+            "patience": 0,
+            **train,
+        },
+        networks={"unet": (NetworkSpec(model_kwargs={"base_width": 4}), ("depth", "sne-depth"))},
+        seeds=(0, 1),
+        ablation=({"setup": "sne-rgbd", "backbone": "resnet18", "decoder": "none"},),
+    )
+
+
+def test_profiles_plan_every_cell_of_the_paper_matrix():
+    cpu = get_profile("cpu")
+    cells = plan_cells(cpu)
+    main = [c for c in cells if c.table == "main"]
+    # 6 single-modal networks x 3 setups + 5 fusion networks x 2 setups, each at every seed
+    assert len(main) == (6 * 3 + 5 * 2) * len(cpu.seeds) and len(cpu.seeds) >= 3
+    assert {c.arch for c in main} == set(cpu.networks) and len(cpu.networks) == 11
+    assert any(c.table == "ablation" for c in cells)
+    assert set(PROFILES) == {"cpu", "paper"}
+    with pytest.raises(ValueError, match="unknown comparison profile 'gpu'"):
+        get_profile("gpu")
+    # a with-SNE cell starts from its partner's initial shared layers
+    sne = next(c for c in main if c.setup == "sne-depth")
+    assert cell_config(cpu, sne).init_shared_from == "depth"
+    assert cell_config(cpu, next(c for c in main if c.setup == "rgb")).init_shared_from is None
+
+
+def test_mean_std_and_verdict():
+    assert mean_std([1.0, 3.0]) == (2.0, pytest.approx(2**0.5))
+    assert mean_std([5.0]) == (5.0, 0.0)
+    assert verdict(0.05, 0.01, 3, 3) == "helps"
+    assert verdict(-0.05, 0.01, 3, 3) == "hurts"
+    assert verdict(0.05, 0.01, 2, 3) == "within noise"  # one seed disagrees
+    assert verdict(0.01, 0.05, 3, 3) == "within noise"  # smaller than its spread
+    assert verdict(0.05, 0.0, 1, 1) == "one seed"
+
+
+def _record(setup, seed, f, table="main"):
+    scores = {m: f for m in METRIC_NAMES}
+    return {
+        "table": table,
+        "arch": "net",
+        "variant": "",
+        "setup": setup,
+        "seed": seed,
+        "test": scores,
+        "shift": {m: f / 2 for m in METRIC_NAMES},
+    }
+
+
+def test_aggregate_pairs_deltas_by_seed():
+    records = [
+        _record("depth", 0, 0.80),
+        _record("depth", 1, 0.70),
+        _record("sne-depth", 0, 0.90),
+        _record("sne-depth", 1, 0.75),
+        _record("sne-depth", 2, 0.99),
+    ]
+    rows = {r["setup"]: r for r in aggregate(records)}
+    assert rows["depth"]["seeds"] == [0, 1] and rows["sne-depth"]["seeds"] == [0, 1, 2]
+    assert rows["depth"]["test_fscore_mean"] == pytest.approx(0.75)
+    sne = rows["sne-depth"]
+    assert sne["paired_seeds"] == [0, 1]  # seed 2 has no partner: not in the delta
+    assert sne["test_delta_fscore_mean"] == pytest.approx(0.075)
+    assert sne["test_delta_fscore_std"] == pytest.approx(mean_std([0.10, 0.05])[1])
+    assert sne["shift_delta_fscore_mean"] == pytest.approx(0.0375)
+    assert sne["test_delta_held"] == 2 and sne["test_verdict"] == "helps"
+    assert "test_delta_fscore_mean" not in rows["depth"]
+
+
+@pytest.mark.slow
+def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
+    profile = tiny_profile()
+    out = tmp_path / "study"
+    records = run_study(profile, out, tables=("main",), progress=False)
+    assert len(records) == 4
+    for r in records:
+        assert set(r["test"]) >= set(METRIC_NAMES) and set(r["shift"]) >= set(METRIC_NAMES)
+        assert r["steps"] == 3 and r["key"] in r["run_dir"]
+    # pairing: the sne-depth cell of seed 0 started from the depth cell's initial weights wherever shapes agree
+    sne = next(r for r in records if r["setup"] == "sne-depth" and r["seed"] == 0)
+    cfg = json.loads((tmp_path / "study" / "cells" / sne["run_dir"].split("/")[-1] / "config.json").read_text())
+    assert cfg["init_shared_from"] == "depth" and cfg["max_steps"] == 3
+
+    # a re-run trains nothing
+    import sne_kornia.engine.trainer as trainer
+
+    def no_training(*a, **k):
+        raise AssertionError("a cached cell was trained again")
+
+    monkeypatch.setattr(trainer, "train", no_training)
+    again = run_study(profile, out, tables=("main",), progress=False)
+    assert sorted(r["key"] for r in again) == sorted(r["key"] for r in records)
+    # anything that changes the result changes the key: this cell is not reused
+    changed = tiny_profile(lr=1e-3)
+    with pytest.raises(AssertionError, match="trained again"):
+        run_study(changed, out, tables=("main",), seeds=(0,), progress=False)
+    monkeypatch.undo()
+
+    doc = write_report(profile, out, tmp_path / "doc" / "comparison.md", tables=("main", "ablation"))
+    text = doc.read_text()
+    assert "in-distribution test" in text and "lighting-shift test" in text
+    assert "| unet | sne-depth | 2 |" in text
+    assert "Cells not run yet" in text and "roadseg resnet18 none/sne-rgbd/s0" in text
+    figs = tmp_path / "doc" / "comparison"
+    for name in ("delta_fscore.png", "sheet_unet.png", "radar_unet_test.png", "radar_unet_shift.png"):
+        assert (figs / name).stat().st_size > 1000, name
+
+
+def test_paired_cells_share_the_initial_shared_layers(tmp_path, tiny_cfg, toy_sets):
+    from sne_kornia.engine.distributed import init_distributed
+    from sne_kornia.engine.trainer import Trainer
+
+    def initial(folder, setup, partner):
+        cfg = tiny_cfg(
+            tmp_path / folder, arch="unet", setup=setup, model_kwargs={"base_width": 4}, init_shared_from=partner
+        )
+        return Trainer(cfg, init_distributed("cpu"), datasets=toy_sets()).model.state_dict()
+
+    depth, sne = initial("a", "depth", None), initial("b", "sne-depth", "depth")
+    same = [k for k in depth if depth[k].shape == sne[k].shape]
+    differ = [k for k in depth if depth[k].shape != sne[k].shape]
+    assert differ and len(same) > 10 * len(differ)  # only the input layer's shape depends on the input
+    assert all(torch.equal(depth[k], sne[k]) for k in same)
+    unpaired = initial("c", "sne-depth", None)
+    assert not all(torch.equal(depth[k], unpaired[k]) for k in same)
+
+
+def test_compare_cli_needs_a_profile_or_a_recipe(tmp_path, capsys):
+    from sne_kornia.cli import main
+
+    assert main(["compare", "-o", str(tmp_path), "--no-progress"]) == 2
+    assert "--profile cpu|paper" in capsys.readouterr().err
+    assert main(["compare", "--profile", "gpu", "-o", str(tmp_path), "--no-progress"]) == 2
+    assert "unknown comparison profile 'gpu'" in capsys.readouterr().err
