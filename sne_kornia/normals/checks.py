@@ -8,9 +8,36 @@ import torch
 from kornia.core.check import KORNIA_CHECK_SHAPE
 from torch import Tensor
 
+from sne_kornia.io.camera import _is_tracing
 from sne_kornia.io.camera import check_camera_matrix as check_pinhole
 
-__all__ = ["check_choice", "check_depth", "check_mask", "check_camera_matrix", "check_image_size"]
+__all__ = [
+    "check_choice",
+    "check_depth",
+    "check_mask",
+    "check_camera_matrix",
+    "check_image_size",
+    "camera_matrix_limit",
+    "working_dtype",
+]
+
+
+def working_dtype(dtype: torch.dtype) -> torch.dtype:
+    """The dtype the normals of a depth map of ``dtype`` are computed in: float64 stays, the rest is float32."""
+    return torch.float64 if dtype == torch.float64 else torch.float32
+
+
+def camera_matrix_limit(dtype: torch.dtype) -> float:
+    """The largest ``|fx|, |fy|, |cx|, |cy|`` the normals take in the working dtype of ``dtype``:
+    about ``finfo.max ** 0.25``, as a power of two (exact in the dtype):
+    ``2 ** 32`` = 4.3e9 in float32, ``2 ** 256`` = 1.2e77 in float64.
+
+    Why: the estimate squares products of an entry with an inverse-depth gradient (``(fx g_u)^2``); with both
+    factors below this bound the squares stay finite. Past it, float32 gave a True mask with zero or NaN normals
+    (fx = 1e25), so such a matrix is refused rather than answered with a mask that claims validity. Real
+    cameras are many orders of magnitude below (fx of a few thousand pixels).
+    """
+    return 2.0**256 if working_dtype(dtype) == torch.float64 else 2.0**32
 
 
 def check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
@@ -38,10 +65,23 @@ def check_mask(mask: object, depth: Tensor) -> Tensor:
     return mask.to(depth.device)
 
 
-def check_camera_matrix(camera_matrix: object, batch: int) -> Tensor:
+def check_camera_matrix(camera_matrix: object, batch: int, dtype: torch.dtype = torch.float32) -> Tensor:
     """A pinhole ``camera_matrix`` tensor of shape (3, 3), (1, 3, 3) or (B, 3, 3) without skew, returned as
     (B', 3, 3): :func:`sne_kornia.io.camera.check_camera_matrix` (the project's one camera-matrix check; its value
-    checks are skipped while tracing), for tensors only."""
+    checks are skipped while tracing), for tensors only.
+
+    The values are checked again as the normals use them: cast to the working dtype of ``dtype`` (a float64
+    fx = 1e39 is inf in float32, a float64 fx = 1e-50 is 0), and within :func:`camera_matrix_limit`.
+
+    Args:
+        camera_matrix: the matrix.
+        batch: the depth's batch size (the matrix has 1 or ``batch``).
+        dtype: the depth's dtype. The default, float32, is the narrowest working dtype, so a matrix that passes
+            it is safe for any depth; float64 depth may pass ``torch.float64`` for the wider range.
+
+    Raises:
+        TypeError: not a floating point tensor. ValueError: wrong shape, batch or values (named, with the bound).
+    """
     if not isinstance(camera_matrix, Tensor):
         raise TypeError(
             f"camera_matrix must be a torch.Tensor of shape (B, 3, 3), (1, 3, 3) or (3, 3), "
@@ -49,7 +89,29 @@ def check_camera_matrix(camera_matrix: object, batch: int) -> Tensor:
         )
     if camera_matrix.dim() == 2:
         camera_matrix = camera_matrix[None]
-    return check_pinhole(camera_matrix, "camera_matrix", batch=batch, zero_skew=True)
+    if camera_matrix.dim() == 3 and camera_matrix.shape[0] not in (1, batch):
+        per_map = f", or one per depth map, ({batch}, 3, 3)" if batch > 1 else ""
+        raise ValueError(
+            f"camera_matrix holds {camera_matrix.shape[0]} matrices but depth has batch {batch}: give one matrix, "
+            f"(3, 3) or (1, 3, 3){per_map}"
+        )
+    camera_matrix = check_pinhole(camera_matrix, "camera_matrix", batch=batch, zero_skew=True)
+    if _is_tracing():
+        return camera_matrix
+    work = working_dtype(dtype)
+    values = camera_matrix.detach()
+    if values.dtype != work:
+        with torch.no_grad():
+            cast = values.to(work)
+        check_pinhole(cast, f"camera_matrix cast to {work} (the dtype the normals are computed in)", zero_skew=True)
+        values = cast
+    limit = camera_matrix_limit(work)
+    if values.numel() and float(values[..., :2, :].abs().amax()) > limit:
+        raise ValueError(
+            f"camera_matrix entries fx, fy, cx, cy must be at most {limit:.3g} in magnitude for normals computed in "
+            f"{work} (products with the depth gradient are squared), got {values.tolist()}"
+        )
+    return camera_matrix
 
 
 def check_image_size(depth: Tensor, kernel_size: int) -> None:
