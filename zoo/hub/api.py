@@ -32,7 +32,7 @@ from zoo._weights import WeightsError, load_into
 from zoo.hub.cards import CARD_FORMAT, ModelCard, card_from_model, check_name
 from zoo.hub.checks import check_kind
 from zoo.hub.errors import RegistryError
-from zoo.hub.importers import backbone_entry, file_source, model_entry
+from zoo.hub.importers import FileDescription, backbone_entry, file_source, model_entry
 from zoo.hub.rebuild import build_from_card, check_rebuild
 from zoo.hub.store import WeightsStore
 
@@ -112,48 +112,10 @@ class ModelRegistry(WeightsStore):
         state = {k: v.detach().cpu() for k, v in model.net.state_dict().items()}
         return self.save_state_dict(state, base, overwrite=overwrite, format=format)
 
-    def import_file(
-        self,
-        path: str | os.PathLike,
-        name: str,
-        *,
-        backbone: bool = False,
-        arch: str | None = None,
-        setup: str | None = None,
-        encoder: str | None = None,
-        num_classes: int | None = None,
-        sne: Mapping[str, Any] | None = None,
-        rgb_normalization: str | None = None,
-        depth_scale: float | None = None,
-        model_kwargs: Mapping[str, Any] | None = None,
-        card: Mapping[str, Any] | None = None,
-        overwrite: bool = False,
-        format: str = "safetensors",
-    ) -> ModelCard:
-        """Register a weights file (see :func:`import_weights`)."""
-        path = Path(path).expanduser()
-        check_name(name)
-        if not path.is_file():
-            raise FileNotFoundError(f"weights file not found: {path}")
-        source = file_source(path)
-        if backbone:
-            state, entry = backbone_entry(path, name, source, arch=arch, card=card)
-            return self.save_state_dict(state, entry, overwrite=overwrite, format=format)
-        model, entry = model_entry(
-            path,
-            name,
-            source,
-            arch=arch,
-            setup=setup,
-            encoder=encoder,
-            num_classes=num_classes,
-            sne=sne,
-            rgb_normalization=rgb_normalization,
-            depth_scale=depth_scale,
-            model_kwargs=model_kwargs,
-            card=card,
-        )
-        return self.save(model, name, card=entry, overwrite=overwrite, format=format)
+    def import_file(self, path: str | os.PathLike, name: str, **options: Any) -> ModelCard:
+        """Register a weights file in this folder: :func:`import_weights` with ``root`` = this registry's
+        folder (``options`` are its keyword arguments)."""
+        return import_weights(path, name, root=self.root, **options)
 
 
 # -- the functions zoo exports ---------------------------------------------------------------------------------
@@ -296,10 +258,16 @@ def import_weights(
             recognised / described as (the message names the file).
         RegistryWriteError: the disk is full or the file system failed (nothing was changed).
     """
-    return ModelRegistry(root).import_file(
-        path,
-        name,
-        backbone=backbone,
+    registry = ModelRegistry(root)
+    path = Path(path).expanduser()
+    check_name(name)
+    if not path.is_file():
+        raise FileNotFoundError(f"weights file not found: {path}")
+    source = file_source(path)
+    if backbone:
+        state, entry = backbone_entry(path, name, source, arch=arch, card=card)
+        return registry.save_state_dict(state, entry, overwrite=overwrite, format=format)
+    described = FileDescription(
         arch=arch,
         setup=setup,
         encoder=encoder,
@@ -308,10 +276,9 @@ def import_weights(
         rgb_normalization=rgb_normalization,
         depth_scale=depth_scale,
         model_kwargs=model_kwargs,
-        card=card,
-        overwrite=overwrite,
-        format=format,
     )
+    model, entry = model_entry(path, name, source, described, card=card)
+    return registry.save(model, name, card=entry, overwrite=overwrite, format=format)
 
 
 # -- for the engine and the factory ----------------------------------------------------------------------------

@@ -25,7 +25,7 @@ from zoo.hub.checks import sha256_file
 from zoo.hub.layouts import identify_backbone, identify_checkpoint, is_training_checkpoint
 from zoo.model import DEFAULT_DEPTH_SCALE
 
-__all__ = ["AUTHORS_INPUT_NOTE", "backbone_entry", "file_source", "model_entry"]
+__all__ = ["AUTHORS_INPUT_NOTE", "FileDescription", "backbone_entry", "file_source", "model_entry"]
 
 #: What "the same input" means for the authors' checkpoint (recorded in the card of an import).
 AUTHORS_INPUT_NOTE = (
@@ -61,42 +61,47 @@ def backbone_entry(
     return state, merge_card(base, card)
 
 
+@dataclasses.dataclass(frozen=True)
+class FileDescription:
+    """What the caller says a model weights file is: the :func:`zoo.import_weights` arguments of that name.
+
+    For the authors' RoadSeg checkpoint, which tells its own architecture, setup, backbone and classes, the given
+    ones must agree with it; for a zoo state_dict, ``arch`` and ``setup`` are needed and the rest are the
+    :func:`zoo.create_model` arguments (None: the importer's default, see :func:`model_entry`).
+    """
+
+    arch: str | None = None
+    setup: str | None = None
+    encoder: str | None = None
+    num_classes: int | None = None
+    sne: Mapping[str, Any] | None = None
+    rgb_normalization: str | None = None
+    depth_scale: float | None = None
+    model_kwargs: Mapping[str, Any] | None = None
+
+
 def model_entry(
     path: Path,
     name: str,
     source: dict[str, Any],
+    described: FileDescription,
     *,
-    arch: str | None = None,
-    setup: str | None = None,
-    encoder: str | None = None,
-    num_classes: int | None = None,
-    sne: Mapping[str, Any] | None = None,
-    rgb_normalization: str | None = None,
-    depth_scale: float | None = None,
-    model_kwargs: Mapping[str, Any] | None = None,
     card: Mapping[str, Any] | None = None,
 ) -> tuple[nn.Module, ModelCard]:
     """A :class:`zoo.SegmentationModel` holding the weights of ``path``, and its card (the file's layout in
-    ``source``, what the file tells, then ``card``)."""
-    model, info = _model_from_file(
-        path,
-        arch=arch,
-        setup=setup,
-        encoder=encoder,
-        num_classes=num_classes,
-        sne=sne,
-        rgb_normalization=rgb_normalization,
-        depth_scale=depth_scale,
-        model_kwargs=model_kwargs,
-    )
+    ``source``, what the file tells, then ``card``).
+
+    Defaults where ``described`` leaves a field None: the authors' checkpoint gets their head, their SNE for
+    SNE-RGBD, no RGB normalisation; a zoo state_dict 2 classes and ImageNet normalisation; both the default
+    depth scale.
+    """
+    model, info = _model_from_file(path, described)
     source = {**source, "layout": info.pop("layout")}
     base = dataclasses.replace(card_from_model(model, name, None), source=source, **info)
     return model, merge_card(base, card)
 
 
-def _model_from_file(
-    path: Path, *, arch, setup, encoder, num_classes, sne, rgb_normalization, depth_scale, model_kwargs
-) -> tuple[nn.Module, dict[str, Any]]:
+def _model_from_file(path: Path, described: FileDescription) -> tuple[nn.Module, dict[str, Any]]:
     """A model holding the weights of ``path``, and the card fields the file tells (its layout first)."""
     # zoo.factory resolves registry names through this package, so it is imported when first needed.
     from zoo.factory import create_model
@@ -112,25 +117,27 @@ def _model_from_file(
         found = identify_checkpoint(state)
     except WeightsError as exc:
         raise WeightsError(f"{path}: {exc}") from exc
+    d = described
+    depth_scale = d.depth_scale if d.depth_scale is not None else DEFAULT_DEPTH_SCALE
     if found is not None and found["layout"] == "sne-roadseg-authors":
         for given, key in (
-            (arch, "architecture"),
-            (setup, "setup"),
-            (encoder, "backbone"),
-            (num_classes, "num_classes"),
+            (d.arch, "architecture"),
+            (d.setup, "setup"),
+            (d.encoder, "backbone"),
+            (d.num_classes, "num_classes"),
         ):
             if given is not None and str(given).lower() != str(found[key]).lower():
                 raise WeightsError(f"{path} is the authors' RoadSeg checkpoint of {key} {found[key]!r}, not {given!r}")
-        kwargs = {"head": "official", **dict(model_kwargs or {})}
-        settings = dict(sne) if sne is not None else ({"official": True} if found["setup"] == "sne-rgbd" else None)
+        kwargs = {"head": "official", **dict(d.model_kwargs or {})}
+        settings = dict(d.sne) if d.sne is not None else ({"official": True} if found["setup"] == "sne-rgbd" else None)
         model = create_model(
             "roadseg",
             setup=found["setup"],
             num_classes=found["num_classes"],
             backbone=found["backbone"],
             sne=settings,
-            rgb_normalization=rgb_normalization or "none",
-            depth_scale=depth_scale if depth_scale is not None else DEFAULT_DEPTH_SCALE,
+            rgb_normalization=d.rgb_normalization or "none",
+            depth_scale=depth_scale,
             **kwargs,
         )
         _load(model, _with_counters(model.net.convert_state_dict(state), model.net), path)
@@ -143,20 +150,20 @@ def _model_from_file(
         }
         return model, info
 
-    if arch is None or setup is None:
+    if d.arch is None or d.setup is None:
         raise ValueError(
             f"{path}: not the authors' RoadSeg layout nor an sne-kornia training checkpoint; say what "
             "it is with arch= and setup= (--arch, --setup), and encoder= / num_classes= if needed"
         )
     model = create_model(
-        arch,
-        setup=setup,
-        num_classes=num_classes or 2,
-        backbone=encoder,
-        sne=sne,
-        rgb_normalization=rgb_normalization or "imagenet",
-        depth_scale=depth_scale if depth_scale is not None else DEFAULT_DEPTH_SCALE,
-        **dict(model_kwargs or {}),
+        d.arch,
+        setup=d.setup,
+        num_classes=d.num_classes or 2,
+        backbone=d.encoder,
+        sne=d.sne,
+        rgb_normalization=d.rgb_normalization or "imagenet",
+        depth_scale=depth_scale,
+        **dict(d.model_kwargs or {}),
     )
     _load(model, state, path)
     return model, {"layout": "sne-kornia"}
