@@ -15,27 +15,19 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-from tqdm import tqdm
+from sne_kornia.cli import _choices
+from sne_kornia.cli._args import add_progress, hxw_type, progress_on
 
-from sne_kornia import io
+if TYPE_CHECKING:
+    import numpy as np
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must be HxW, e.g. 375x1242; got {text!r}") from None
-    if h < 1 or w < 1:
-        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
-    return h, w
-
-
 def register(subparsers) -> None:
-    from sne_kornia.depth.densify import DEFAULT_MAX_EDGE, METHODS
+    DEFAULT_MAX_EDGE, METHODS = _choices.DEFAULT_MAX_EDGE, _choices.DEPTH_METHODS
 
     p = subparsers.add_parser(
         "depth",
@@ -63,12 +55,12 @@ def register(subparsers) -> None:
     )
     lidar.add_argument("--out", required=True, help="output folder (created), e.g. training/depth_u16")
     lidar.add_argument("--images", help="folder of the camera-2 images named like the scans: their sizes are used")
-    lidar.add_argument("--size", type=_size, help="image HxW, e.g. 375x1242 (else from --images or S_rect_02)")
+    lidar.add_argument("--size", type=hxw_type(), help="image HxW, e.g. 375x1242 (else from --images or S_rect_02)")
     lidar.add_argument("--method", choices=METHODS, default="linear", help="densification")
     lidar.add_argument(
         "--max-range",
         type=float,
-        default=io.DEPTH_U16_MAX_M,
+        default=_choices.DEPTH_U16_MAX_M,
         help="drop returns deeper than this (m); at most 65.534, the 16-bit millimetre limit",
     )
     lidar.add_argument(
@@ -87,7 +79,8 @@ def register(subparsers) -> None:
         "docs/depth.md); 0 = off",
     )
     lidar.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    lidar.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress(lidar)
+    lidar.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
     lidar.set_defaults(func=run_lidar)
 
     disp = sub.add_parser(
@@ -114,7 +107,7 @@ def register(subparsers) -> None:
     disp.add_argument(
         "--max-range",
         type=float,
-        default=io.DEPTH_U16_MAX_M,
+        default=_choices.DEPTH_U16_MAX_M,
         help="depth output: disparities giving a larger depth (m) are invalid",
     )
     disp.add_argument(
@@ -127,7 +120,8 @@ def register(subparsers) -> None:
         "docs/depth.md); 0 = off",
     )
     disp.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    disp.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress(disp)
+    disp.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
     disp.set_defaults(func=run_disparity)
 
 
@@ -157,8 +151,9 @@ def _check_out(out: Path, targets: list[Path], overwrite: bool) -> None:
 
 
 def _check_range(max_range: float) -> None:
-    if not 0 < max_range <= io.DEPTH_U16_MAX_M:
-        raise ValueError(f"--max-range must be in (0, {io.DEPTH_U16_MAX_M}] m (16-bit millimetres), got {max_range}")
+    if not 0 < max_range <= _choices.DEPTH_U16_MAX_M:
+        limit = _choices.DEPTH_U16_MAX_M
+        raise ValueError(f"--max-range must be in (0, {limit}] m (16-bit millimetres), got {max_range}")
 
 
 def _check_smooth(sigma: float) -> None:
@@ -205,6 +200,8 @@ class _Rigs:
 
 
 def _image_size(args: argparse.Namespace, stem: str, rig) -> tuple[int, int]:
+    from sne_kornia import io
+
     if args.size is not None:
         return args.size
     if args.images is not None:
@@ -222,6 +219,10 @@ def _image_size(args: argparse.Namespace, stem: str, rig) -> tuple[int, int]:
 
 
 def run_lidar(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from sne_kornia import io
     from sne_kornia.depth import densify, project_points, read_velodyne_bin, smooth_inverse_depth
 
     _check_range(args.max_range)
@@ -235,7 +236,8 @@ def run_lidar(args: argparse.Namespace) -> int:
     _check_out(out, targets, args.overwrite)
     out.mkdir(parents=True, exist_ok=True)
     filled = []
-    for f, target in tqdm(list(zip(scans, targets)), desc="depth lidar", unit="scan", disable=args.quiet):
+    bar = not args.quiet and progress_on(args)
+    for f, target in tqdm(list(zip(scans, targets)), desc="depth lidar", unit="scan", disable=not bar):
         rig = rigs(f.stem)
         size = _image_size(args, f.stem, rig)
         proj = project_points(read_velodyne_bin(f), rig.projection, size, max_range=args.max_range)
@@ -253,6 +255,10 @@ def run_lidar(args: argparse.Namespace) -> int:
 
 
 def run_disparity(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from sne_kornia import io
     from sne_kornia.depth import disparity_to_depth, smooth_inverse_depth, valid_disparity
 
     _check_smooth(args.smooth)
@@ -271,7 +277,8 @@ def run_disparity(args: argparse.Namespace) -> int:
     _check_out(out, targets, args.overwrite)
     if mask_out is not None:
         _check_out(mask_out, masks, args.overwrite)
-    for i, f in enumerate(tqdm(inputs, desc="depth disparity", unit="img", disable=args.quiet)):
+    bar = not args.quiet and progress_on(args)
+    for i, f in enumerate(tqdm(inputs, desc="depth disparity", unit="img", disable=not bar)):
         disparity = io.read_disparity_u16(f)
         if args.keep_disparity:
             valid = valid_disparity(disparity)
@@ -292,6 +299,9 @@ def run_disparity(args: argparse.Namespace) -> int:
 
 def _frame_rig(cal: Path, stem: str):
     """The stereo pair's calibration: a road-style file (P2, P3) or a raw-style one (P_rect_02, P_rect_03)."""
+    import numpy as np
+
+    from sne_kornia import io
     from sne_kornia.depth.kitti import rig_from_calib
 
     path = _calib_for(cal, stem) if cal.is_dir() else cal
@@ -304,6 +314,7 @@ def _frame_rig(cal: Path, stem: str):
 
 def _write_mask(path: Path, valid: np.ndarray) -> None:
     import cv2
+    import numpy as np
 
     path.parent.mkdir(parents=True, exist_ok=True)
     ok, buf = cv2.imencode(".png", valid.astype(np.uint8) * 255)

@@ -11,25 +11,19 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-import torch
-from tqdm import tqdm
+from sne_kornia.cli import _choices
+from sne_kornia.cli._args import add_device, add_progress, check_device, hxw, progress_on
 
-from sne_kornia import io
-from sne_kornia.cli._args import hxw
-from sne_kornia.viz import NORMAL_MAPPINGS, normals_to_rgb
+if TYPE_CHECKING:
+    import numpy as np
 
 DEPTH_SUFFIXES = (".png", ".npy", ".bin")
 CALIB_SUFFIXES = (".txt", ".npy")
 
 
 def register(subparsers) -> None:
-    from sne_kornia.normals.estimate import DEFAULT_KERNEL, DEFAULT_METHOD, METHODS, ORIENTATIONS
-    from sne_kornia.normals.kernels import KERNELS
-
-    methods, kernels, orientations = METHODS, sorted(KERNELS), ORIENTATIONS
-
     p = subparsers.add_parser(
         "normals",
         help="estimate surface normals of depth / disparity files",
@@ -56,10 +50,10 @@ def register(subparsers) -> None:
     p.add_argument("--camera", type=int, default=2, help="KITTI camera index used from calib files")
     for name in ("fx", "fy", "cx", "cy"):
         p.add_argument(f"--{name}", type=float, help=f"intrinsic {name} in pixels (instead of --calib)")
-    p.add_argument("--method", default=DEFAULT_METHOD, choices=methods)
-    p.add_argument("--kernel", default=DEFAULT_KERNEL, choices=kernels)
-    p.add_argument("--kernel-size", type=int, default=3)
-    p.add_argument("--orientation", default="camera", choices=orientations)
+    p.add_argument("--method", default=_choices.DEFAULT_NORMAL_METHOD, choices=_choices.NORMAL_METHODS)
+    p.add_argument("--kernel", default=_choices.DEFAULT_NORMAL_KERNEL, choices=_choices.NORMAL_KERNELS)
+    p.add_argument("--kernel-size", type=int, default=_choices.DEFAULT_NORMAL_KERNEL_SIZE)
+    p.add_argument("--orientation", default="camera", choices=_choices.ORIENTATIONS)
     p.add_argument(
         "--disparity", action="store_true", help="inputs are disparities (PNG: KITTI value / 256) instead of depth"
     )
@@ -71,11 +65,12 @@ def register(subparsers) -> None:
     )
     p.add_argument("--shape", help="HxW of raw .bin inputs, e.g. 480x640")
     p.add_argument("--npy", action="store_true", help="also write <stem>_normals.npy")
-    p.add_argument("--mapping", default="paper", choices=NORMAL_MAPPINGS, help="colour mapping of the PNG")
+    p.add_argument("--mapping", default="paper", choices=_choices.NORMAL_MAPPINGS, help="colour mapping of the PNG")
     p.add_argument("--batch-size", type=int, default=1, help="images per forward pass (same size only)")
-    p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    add_device(p, default="cpu")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
     p.set_defaults(func=run)
 
 
@@ -107,6 +102,10 @@ class _Intrinsics:
     """Camera matrix per input: one fixed matrix, or a folder of calib files matched by stem."""
 
     def __init__(self, args: argparse.Namespace) -> None:
+        import numpy as np
+
+        from sne_kornia import io
+
         given = [getattr(args, n) for n in ("fx", "fy", "cx", "cy")]
         self.folder: Path | None = None
         self.fixed: np.ndarray | None = None
@@ -132,6 +131,8 @@ class _Intrinsics:
             )
 
     def __call__(self, depth_file: Path) -> np.ndarray:
+        from sne_kornia import io
+
         if self.fixed is not None:
             return self.fixed
         assert self.folder is not None
@@ -152,7 +153,13 @@ def _outputs(out: Path, f: Path, npy: bool) -> list[Path]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from sne_kornia import io
     from sne_kornia.normals.estimate import estimate_normals
+    from sne_kornia.viz import normals_to_rgb
 
     if args.batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
@@ -170,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"outputs exist: {', '.join(str(p) for p in existing[:3])}{more}; pass --overwrite to replace them"
         )
-    device = torch.device(args.device)
+    device = torch.device(check_device(args.device))
     settings = dict(
         method=args.method,
         kernel=args.kernel,
@@ -195,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
                 io.write_array(paths[1], normals[i].astype(np.float32))
 
     batch: list[tuple[Path, np.ndarray, np.ndarray]] = []
-    for f in tqdm(files, desc="normals", unit="img", disable=args.quiet):
+    for f in tqdm(files, desc="normals", unit="img", disable=args.quiet or not progress_on(args)):
         depth = io.read_depth(f, shape=shape, disparity=args.disparity, saturated_invalid=not args.official)
         K = intrinsics(f)
         if batch and (batch[0][1].shape != depth.shape or len(batch) >= args.batch_size):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from sne_kornia.cli._args import hxw_type
-from sne_kornia.synth.lighting import CONDITIONS, condition_weights
-from sne_kornia.synth.sensor import DENSIFY_MODES
+from sne_kornia.cli._args import add_progress, hxw_type, progress_on
+from sne_kornia.cli._choices import CONDITIONS
+from sne_kornia.cli._choices import SYNTH_DENSIFY_MODES as DENSIFY_MODES
 
 
 def conditions_type(text: str) -> dict[str, float]:
@@ -16,6 +16,8 @@ def conditions_type(text: str) -> dict[str, float]:
         >>> conditions_type("night=1,rain=1")
         {'night': 0.5, 'rain': 0.5}
     """
+    from sne_kornia.synth.lighting import condition_weights
+
     items = [t.strip() for t in text.split(",")]
     try:
         if any("=" in t for t in items):
@@ -79,6 +81,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="parallel processes (default: every usable CPU, or 1 for a data set of a few frames)",
     )
     p.add_argument("--overwrite", action="store_true", help="allow writing into a non-empty folder")
+    add_progress(p)
     p.set_defaults(func=run)
 
 
@@ -104,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         scan=args.scan,
         workers=args.workers,
         overwrite=args.overwrite,
+        progress=progress_on(args),
         **frame,
     )
     print(f"wrote {args.n} training + {args.n_test} testing frames to {out}")

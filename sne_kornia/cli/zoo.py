@@ -45,8 +45,8 @@ def _guarded(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Na
             print(f"{prefix}: interrupted (Ctrl-C)" + (f": {exc}" if str(exc) else ""), file=sys.stderr)
             return 2
         except OSError as exc:
-            if isinstance(exc, FileNotFoundError):
-                raise  # the CLI's own one-line report of a missing file
+            if isinstance(exc, (FileNotFoundError, BrokenPipeError)):
+                raise  # the CLI's own report of a missing file; a closed stdout (| head) ends quietly
             print(f"{prefix}: error: {exc}", file=sys.stderr)
             return 2
 
