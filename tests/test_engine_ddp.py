@@ -99,3 +99,46 @@ def test_two_cpu_processes_match_single_process_metrics(tmp_path, engine_toys_pa
         assert report["val"][key] == single_val[key], key
         assert report["test"][key] == single_test[key], key
     assert report["val"]["fscore"] == single_val["fscore"]
+
+
+BN_SCRIPT = textwrap.dedent(
+    """
+    import importlib.util, json, os
+    import torch
+    torch.set_num_threads(1)
+    spec = importlib.util.spec_from_file_location("engine_toys", {toys!r})
+    toys = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(toys)
+    from pathlib import Path
+    from sne_kornia.engine import TrainConfig
+    from sne_kornia.engine.distributed import cleanup_distributed, init_distributed
+    from sne_kornia.engine.trainer import Trainer
+
+    out = Path({out!r})
+    info = init_distributed("cpu")
+    cfg = TrainConfig(arch="unet", setup="rgb", model_kwargs={{"base_width": 4}}, size=(32, 64), epochs=1,
+                      batch_size=2, augment=False, progress=False, device="cpu", run_dir=str(out / "bn"))
+    t = Trainer(cfg, info, datasets=toys.toy_sets(8, 4, 0))
+    t.train_one_epoch(0)
+    stats = lambda: [float(b.double().sum()) for n, b in t.model.named_buffers() if "running_mean" in n]
+    before = stats()
+    t.validate()
+    after = stats()
+    (out / f"bn_{{info.rank}}.json").write_text(json.dumps({{"before": before, "after": after}}))
+    cleanup_distributed(info)
+    """
+)
+
+
+def test_ddp_validation_scores_every_shard_with_rank0_batchnorm_statistics(tmp_path, engine_toys_path):
+    if not dist.is_available():
+        pytest.skip("torch.distributed is not available in this build")
+    script = tmp_path / "ddp_bn.py"
+    script.write_text(BN_SCRIPT.format(toys=str(engine_toys_path), out=str(tmp_path)))
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    r0, r1 = (json.loads((tmp_path / f"bn_{r}.json").read_text()) for r in (0, 1))
+    assert r0["before"] != r1["before"], "each rank's last batches moved its own statistics"
+    assert r0["after"] == r1["after"] == r0["before"], "validation used rank 0's statistics on every rank"
