@@ -6,19 +6,18 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 __all__ = [
     "add_device",
     "add_model_kwargs",
+    "add_model_source",
     "add_progress",
     "check_device",
     "hxw",
     "hxw_type",
     "json_object",
     "progress_on",
-    "write_results",
 ]
 
 
@@ -94,6 +93,18 @@ def json_object(text: str) -> dict[str, Any]:
 json_object.__name__ = "JSON"
 
 
+def add_model_source(p: argparse.ArgumentParser) -> None:
+    """``--checkpoint CKPT | --weights NAME`` (one required): an engine checkpoint or run folder, or a registry
+    name; the command reads ``args.checkpoint or args.weights`` (see :func:`sne_kornia.engine.build.load_model`)."""
+    model = p.add_mutually_exclusive_group(required=True)
+    model.add_argument(
+        "--checkpoint",
+        metavar="CKPT",
+        help="best.pt / last.pt, a run folder, or a registry name (a path that exists wins)",
+    )
+    model.add_argument("--weights", metavar="NAME", help="a model of the local registry (sne-kornia zoo list)")
+
+
 def add_model_kwargs(p: argparse.ArgumentParser) -> None:
     """``--model-kwargs JSON``: zoo.create_model keywords merged over the model's own."""
     p.add_argument(
@@ -153,19 +164,3 @@ def check_device(text: str | None) -> str | None:
     elif device.type == "mps" and not torch.backends.mps.is_available():
         raise ValueError(f"--device {text!r}: MPS is not available on this machine; use --device cpu")
     return text
-
-
-def write_results(data: Any, *, output: str | None, as_json: bool, table: Callable[[], str]) -> None:
-    """The commands' results: JSON to ``output`` (a file) if given, then JSON or the human table on stdout.
-
-    Args:
-        data: JSON-ready results (scores as fractions in [0, 1]).
-        output: ``-o FILE`` or ``None``.
-        as_json: ``--json``: JSON on stdout instead of the table.
-        table: makes the table (called only when it is printed).
-    """
-    text = json.dumps(data, indent=2)
-    if output:
-        Path(output).parent.mkdir(parents=True, exist_ok=True)
-        Path(output).write_text(text + "\n")
-    print(text if as_json else table())

@@ -1,51 +1,120 @@
-"""``sne-kornia evaluate``: the paper's five metrics of a checkpoint on a recipe's split."""
+"""``sne-kornia evaluate``: the paper's five metrics of a checkpoint or registry model on a recipe's split.
+
+The line printed is in percent; ``--json`` and ``-o FILE`` hold fractions in [0, 1] (see :mod:`sne_kornia.cli._output`).
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+from typing import Any
 
-HELP = "score a checkpoint (Acc, Pre, Rec, F-score, IoU) on a recipe's val or test split"
+from sne_kornia.cli._args import add_device, add_model_kwargs, add_model_source, add_progress, check_device, progress_on
+
+HELP = "score a checkpoint or registry model (Acc, Pre, Rec, F-score, IoU) on a recipe's val or test split"
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("evaluate", help=HELP, description=HELP + ".")
-    p.add_argument("--checkpoint", required=True, metavar="CKPT", help="best.pt / last.pt, or a run folder")
-    p.add_argument("--recipe", default=None, help="recipe of the data (default: the run's)")
-    p.add_argument("--split", default="test", choices=("train", "val", "test"), help="default test")
-    p.add_argument("--data-root", default=None, metavar="DIR", help="data folder (default: the run's)")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--workers", type=int, default=0)
-    p.add_argument("--device", default=None)
+    p = subparsers.add_parser(
+        "evaluate",
+        help=HELP,
+        description=HELP + ". The line printed is in percent; --json and -o hold fractions in [0, 1].",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    add_model_source(p)
+    add_model_kwargs(p)
+    p.add_argument(
+        "--recipe",
+        default=None,
+        help="recipe of the data; given, it also selects that recipe's data folder unless --data-root "
+        "(default: the run's recipe and data folder; a registry model's card's data set)",
+    )
+    p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--data-root", default=None, metavar="DIR", help="data folder (default: see --recipe)")
+    p.add_argument("--batch-size", type=int, default=None, help="default: the run's evaluation batch size, else 1")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    add_device(p)
     p.add_argument("-o", "--output", default=None, metavar="FILE", help="also write the metrics as JSON here")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a line")
-    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--json", action="store_true", help="print JSON (fractions) instead of a line (percent)")
+    add_progress(p)
     p.set_defaults(func=run)
 
 
+def _data_root(args: argparse.Namespace) -> str | None:
+    """``--data-root``, else the folder of a recipe named on the command line, else ``None`` (the run's)."""
+    if args.data_root is not None or args.recipe is None:
+        return args.data_root
+    from sne_kornia.engine.recipes import get_recipe
+
+    return get_recipe(args.recipe).data_root
+
+
+def _registry_scores(args: argparse.Namespace, source: str, data_root: str | None) -> dict[str, Any]:
+    """The scores of a registry entry: the model its card describes, on the split of its recipe."""
+    from sne_kornia.engine.build import load_model
+    from sne_kornia.engine.config import TrainConfig
+    from sne_kornia.engine.distributed import cleanup_distributed, init_distributed
+    from sne_kornia.engine.evaluate import evaluate_model, recipe_split
+    from sne_kornia.engine.loaders import make_eval_loader
+
+    info = init_distributed(check_device(args.device))
+    try:
+        loaded = load_model(source, info.device, model_kwargs=args.model_kwargs)
+        cfg = loaded.config or TrainConfig(size=loaded.size)
+        cfg.recipe = args.recipe or loaded.recipe
+        if cfg.recipe is None:
+            raise ValueError(f"{loaded.source} names no data set: give --recipe NAME")
+        batch = args.batch_size or cfg.eval_batch_size or 1
+        loader = make_eval_loader(recipe_split(cfg, args.split, data_root), batch, info, args.workers)
+        metrics = evaluate_model(
+            loaded.model,
+            loader,
+            info.device,
+            amp=loaded.amp,
+            progress=progress_on(args) and info.is_main,
+            desc=f"evaluate {args.split}",
+            source=loaded.source,
+        )
+    finally:
+        cleanup_distributed(info)
+    metrics.update(split=args.split, checkpoint=loaded.source, epoch=loaded.epoch)
+    return metrics
+
+
 def run(args: argparse.Namespace) -> int:
-    from sne_kornia.cli.train import format_metrics
-    from sne_kornia.engine import evaluate
+    from sne_kornia.cli._output import format_scores, write_results
+
+    source = args.checkpoint or args.weights
+    data_root = _data_root(args)
+    if Path(source).expanduser().exists():
+        from sne_kornia.engine import evaluate, load_checkpoint
+
+        checkpoint: Any = source
+        if args.model_kwargs:  # the run's network with other options: its checkpoint, re-read with them merged
+            checkpoint = load_checkpoint(source)
+            config = checkpoint["config"]
+            config["model_kwargs"] = {**config.get("model_kwargs", {}), **args.model_kwargs}
+        metrics = evaluate(
+            checkpoint,
+            recipe=args.recipe,
+            split=args.split,
+            data_root=data_root,
+            batch_size=args.batch_size,
+            device=check_device(args.device),
+            workers=args.workers,
+            progress=progress_on(args),
+        )
+    else:
+        metrics = _registry_scores(args, source, data_root)
     from sne_kornia.engine.distributed import is_main_process
 
-    metrics = evaluate(
-        args.checkpoint,
-        recipe=args.recipe,
-        split=args.split,
-        data_root=args.data_root,
-        batch_size=args.batch_size,
-        device=args.device,
-        workers=args.workers,
-        progress=args.progress,
-    )
     if not is_main_process():
         return 0
-    if args.output:
-        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.output).write_text(json.dumps(metrics, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(metrics, indent=2))
-    else:
-        print(format_metrics(f"{args.split} (epoch {metrics['epoch']})", metrics))
+    epoch = f"epoch {metrics['epoch']}" if metrics.get("epoch") is not None else "epoch unknown"
+    write_results(
+        metrics,
+        output=args.output,
+        as_json=args.json,
+        table=lambda: format_scores(f"{args.split} ({epoch}; {metrics['checkpoint']})", metrics),
+    )
     return 0

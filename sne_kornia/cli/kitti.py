@@ -10,10 +10,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import warnings
-from pathlib import Path
 from typing import Any
 
 HELP = "KITTI road benchmark: MaxF/AP evaluation (perspective or BEV) and the BEV submission writer"
@@ -42,7 +40,7 @@ def register(subparsers) -> None:
         help="BEV sampling (default devkit, as the benchmark)",
     )
     ev.add_argument("-o", "--output", default=None, metavar="FILE", help="also write the metrics as JSON here")
-    ev.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    ev.add_argument("--json", action="store_true", help="print JSON (fractions in [0, 1]) instead of the table (%%)")
     ev.add_argument("--no-progress", dest="progress", action="store_false")
     ev.set_defaults(func=run_evaluate)
 
@@ -61,18 +59,21 @@ def register(subparsers) -> None:
 
 
 def format_table(results: dict[str, dict[str, Any]], title: str) -> str:
-    """A fixed-width table of the metrics in percent, one row per category; ``images`` is ``scored/in the ground
-    truth``."""
+    """A fixed-width table of the metrics in percent (the JSON holds fractions), one row per category; ``images``
+    is ``scored/in the ground truth``; ``thresh`` is the probability threshold of MaxF (a fraction, not a score)."""
+    from sne_kornia.cli._output import percent
+
     head = f"{'category':<12}{'images':>11}" + "".join(f"{name:>8}" for name, _ in _COLUMNS) + f"{'thresh':>8}"
     lines = [title, head, "-" * len(head)]
     for cat, m in results.items():
         images = f"{m['images']}/{m['gt_images']}" if "gt_images" in m else str(m["images"])
-        row = f"{cat:<12}{images:>11}" + "".join(f"{100 * m[key]:>8.2f}" for _, key in _COLUMNS)
+        row = f"{cat:<12}{images:>11}" + "".join(f"{percent(m[key]):>8}" for _, key in _COLUMNS)
         lines.append(row + f"{m['threshold']:>8.3f}")
     return "\n".join(lines)
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
+    from sne_kornia.cli._output import write_results
     from sne_kornia.kitti.evaluate import KittiCoverageWarning, evaluate_kitti
 
     with warnings.catch_warnings(record=True) as caught:
@@ -90,14 +91,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
             print(f"warning: {w.message}", file=sys.stderr)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    if args.output:
-        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.output).write_text(json.dumps(results, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(results, indent=2))
-    else:
-        space = "bird's-eye view" if args.bev else "perspective"
-        print(format_table(results, f"KITTI road, {space} ({args.pred}), in %"))
+    space = "bird's-eye view" if args.bev else "perspective"
+    write_results(
+        results,
+        output=args.output,
+        as_json=args.json,
+        table=lambda: format_table(results, f"KITTI road, {space} ({args.pred}), in %"),
+    )
     return 0
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from sne_kornia.cli._args import add_device, add_model_kwargs, add_progress, check_device, hxw_type
+from sne_kornia.cli._args import add_device, add_model_kwargs, add_model_source, add_progress, check_device, hxw_type
 
 HELP = "write freespace probability maps, labels, overlays and normals for frames or a data folder"
 
@@ -45,13 +45,7 @@ def register(subparsers) -> None:
         "(text or .npy) or a KITTI calib file (P2)",
     )
     frames.add_argument("--camera", type=int, default=2, help="KITTI camera index read from calib files")
-    model = p.add_mutually_exclusive_group(required=True)
-    model.add_argument(
-        "--checkpoint",
-        metavar="CKPT",
-        help="best.pt / last.pt, a run folder, or a registry name (a path that exists wins)",
-    )
-    model.add_argument("--weights", metavar="NAME", help="a model of the local registry (sne-kornia zoo list)")
+    add_model_source(p)
     add_model_kwargs(p)
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
     p.add_argument(

@@ -17,25 +17,32 @@ from typing import Any
 import torch
 from torch import nn
 
-from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint
+from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, check_finite_state, load_checkpoint
 from .config import TrainConfig
 
 __all__ = ["InferenceModel", "build_model", "load_model", "model_from_checkpoint"]
 
 
 def build_model(cfg: TrainConfig, *, with_weights: bool = True) -> nn.Module:
-    """The zoo model a configuration describes (``with_weights=False``: no weight files are read)."""
+    """The zoo model a configuration describes (``with_weights=False``: no weight files are read).
+
+    Raises:
+        ValueError: ``cfg.model_kwargs`` holds a keyword the network does not take (the TypeError's message).
+    """
     import zoo
 
-    return zoo.create_model(
-        cfg.arch,
-        setup=cfg.setup,
-        num_classes=cfg.num_classes,
-        backbone=cfg.backbone,
-        weights=cfg.weights if with_weights else None,
-        backbone_weights=cfg.backbone_weights if with_weights else None,
-        **cfg.model_kwargs,
-    )
+    try:
+        return zoo.create_model(
+            cfg.arch,
+            setup=cfg.setup,
+            num_classes=cfg.num_classes,
+            backbone=cfg.backbone,
+            weights=cfg.weights if with_weights else None,
+            backbone_weights=cfg.backbone_weights if with_weights else None,
+            **cfg.model_kwargs,
+        )
+    except TypeError as exc:  # a keyword the network does not take (--model-kwargs): name the keywords given
+        raise ValueError(f"model {cfg.arch!r} cannot be built with model_kwargs {cfg.model_kwargs}: {exc}") from exc
 
 
 def model_from_checkpoint(
@@ -153,6 +160,7 @@ def _registry_model(registry: Any, name: str, device: torch.device | str, model_
 
     card, state, path = registry.read(name, True)
     check_kind(card, "model")
+    check_finite_state(state, path)  # a NaN network gives all-road or no-road maps, not an error
     if model_kwargs:
         # The card keeps the input pipeline and the SNE apart from the network's options: a keyword for those
         # replaces the card's record (build_from_card would let the record win).
