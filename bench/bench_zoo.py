@@ -1,7 +1,10 @@
 """Zoo benchmark: parameters, forward and forward+backward time, peak memory, per network.
 
-Every registered network (``sne-rgbd`` setup, default backbone, SNE inside the model) and RoadSeg at every
-ResNet depth, at 384x1248 batch 1 (the KITTI road size padded to /32). Each case runs in its own subprocess with
+Every registered network (``zoo.list_models()``: the eleven of the paper's tables, GSCNN, DUpsampling, DA-CNN and
+MFNet included; ``sne-rgbd`` setup, default backbone, SNE inside the model), DeepLabv3+ with the aligned
+Xception-65 too, and RoadSeg at every ResNet depth, at 384x1248 batch 1 (the KITTI road size padded to /32). What
+a network computes from its input is timed with it (GSCNN's Canny edges, on the CPU through OpenCV).
+Parameter counts of every setup: ``bench/param_table.py``. Each case runs in its own subprocess with
 a timeout, so one slow network cannot hang the run, and so that the peak resident memory (``ru_maxrss``) of a
 case is its own. Writes the "zoo" section of docs/benchmarks.md.
 
