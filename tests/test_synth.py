@@ -9,7 +9,7 @@ import pytest
 
 from sne_kornia.synth import CONDITIONS, SemanticClass, generate_dataset, generate_frame, kitti_intrinsics
 from sne_kornia.synth.camera import Camera
-from sne_kornia.synth.geometry import PRIM_ROAD_LEVEL, raycast, shadowed
+from sne_kornia.synth.geometry import ROAD_PRIMS, raycast, shadowed
 from sne_kornia.synth.scene import Box, Road, Scene, Side
 from sne_kornia.synth.sensor import densify, simulate_depth
 
@@ -34,9 +34,20 @@ def _road_frame_points(frame: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _height_above_road(frame: dict) -> np.ndarray:
+    """Height above the cambered road surface (its halves' planes extended sideways)."""
     p, _ = _road_frame_points(frame)
     road = frame["scene"].road
-    return -p[1] - road.ground(p[2])  # road frame y points down
+    s = p[0] - road.centre(p[2])
+    return -p[1] - road.surface(s, p[2])  # road frame y points down
+
+
+def _height_above_edge(frame: dict) -> np.ndarray:
+    """Height above the nearer road edge (the foot of its curb), at the same Z."""
+    p, _ = _road_frame_points(frame)
+    road = frame["scene"].road
+    s = p[0] - road.centre(p[2])
+    edge = np.where(s < 0, road.edge_height(-1.0), road.edge_height(1.0))
+    return -p[1] - road.ground(p[2]) - edge
 
 
 def test_deterministic_per_seed():
@@ -74,7 +85,7 @@ def test_label_is_visible_road_surface_only(frames):
         road = f["label"] == 1
         assert road.any()
         # Every label pixel is a hit of the road-level surface inside the road's edges; and vice versa.
-        assert np.all(hits.prim[road] == PRIM_ROAD_LEVEL)
+        assert np.all(np.isin(hits.prim[road], ROAD_PRIMS))
         assert np.all(np.abs(hits.lateral[road]) <= 0.5 * f["scene"].road.width + 1e-9)
         np.testing.assert_array_equal(road, f["semantic"] == SemanticClass.ROAD)
         assert np.all(f["depth_gt"][road] > 0)
@@ -118,7 +129,7 @@ def test_curbs_and_sidewalks_are_raised():
         walk = f["semantic"] == SemanticClass.SIDEWALK
         if walk.sum() < 20:
             continue
-        height = _height_above_road(f)
+        height = _height_above_edge(f)
         levels = [s.curb_height for s in (road.left, road.right) if s.sidewalk]
         assert all(0.10 <= lv <= 0.20 for lv in levels)
         hw = height[walk]
@@ -330,7 +341,7 @@ def test_shadow_culling_matches_brute_force():
         fast = shadowed(scene, hits, L, cand)
         origins = (hits.points + 0.02 * hits.normals)[:, cand]
         brute = np.zeros(origins.shape[1], dtype=bool)
-        for obj in [*scene.boxes, *scene.cylinders]:
+        for obj in scene.objects:
             brute |= np.isfinite(obj.shape.intersect(origins, L, t_min=T_MIN, with_normals=False))
         np.testing.assert_array_equal(fast[cand], brute)
         checked += 1

@@ -1,9 +1,10 @@
 """Procedural road scenes with exact geometry: the embedded default data set of sne-kornia.
 
-Frames are ray cast analytically (curved, sloped roads; curbs 10-20 cm high next to sidewalks coloured
-like the road; vehicles, poles, walls, buildings; sky), shaded under day / sunset / night / fog / rain
-with hard shadows, glare and lane markings, and measured by a stereo- or LiDAR-like depth sensor.
-Everything is a pure function of the seed.
+Frames are ray cast analytically (curved, sloped, cambered roads; curbs 10-20 cm high next to sidewalks
+often of the road's colour and texture; vehicles, poles, trees, walls, buildings; sky), shaded under day /
+sunset / night / fog / rain with hard shadows (of what stands beside the road and of foliage out of view),
+wet and dark asphalt, repairs, glare and worn lane markings, and measured by a stereo- or LiDAR-like depth
+sensor. Everything is a pure function of the seed; ``docs/synthetic.md`` documents the distribution.
 
 Example:
     >>> from sne_kornia.synth import generate_frame

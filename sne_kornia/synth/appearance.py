@@ -47,7 +47,7 @@ def palette(scene: Scene) -> np.ndarray:
     lut[0, SemanticClass.SIDEWALK] = mat.sidewalk
     lut[0, SemanticClass.CURB] = mat.curb
     lut[0, SemanticClass.TERRAIN] = mat.terrain
-    objects = [*scene.boxes, *scene.cylinders]
+    objects = scene.objects
     if len(objects) > 240:
         raise ValueError(f"at most 240 objects per scene are supported, got {len(objects)}")
     for k, obj in enumerate(objects):
@@ -55,8 +55,20 @@ def palette(scene: Scene) -> np.ndarray:
     return lut
 
 
-def albedo(scene: Scene, hits: Hits, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """``(H, W, 3)`` linear albedo with texture, sidewalk paving joints and lane markings; and the texture."""
+def _tiles(rng: np.random.Generator) -> np.ndarray:
+    """``(T, T, 3)`` float32 periodic fields: fine texture, and two smooth blob fields (puddles, marking wear,
+    canopy shade; repair patches) whose features are metres across."""
+    return cv2.merge([periodic_noise(rng), periodic_noise(rng, beta=3.0), periodic_noise(rng, beta=3.0)])
+
+
+def _blend(mask: np.ndarray, lo: float, width: float) -> np.ndarray:
+    """A soft threshold: 0 below ``lo``, 1 above ``lo + width``."""
+    return np.clip((mask - np.float32(lo)) * np.float32(1.0 / width), 0.0, 1.0)
+
+
+def albedo(scene: Scene, hits: Hits, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(H, W, 3)`` linear albedo with texture, repair patches, paving joints and (worn) lane markings; the
+    ``(H, W, 3)`` fields it was made with (texture, blobs, patch blobs); and the ``(T, T, 3)`` tile of them."""
     mat, road = scene.materials, scene.road
     sem = hits.semantic
     ids = material_ids(scene, hits)
@@ -68,37 +80,47 @@ def albedo(scene: Scene, hits: Hits, rng: np.random.Generator) -> tuple[np.ndarr
     scale = np.float32(_TEXELS_PER_M)
     u = np.where(flat, p[0], p[0] + p[2]) * scale
     v = np.where(flat, p[2], p[1]) * scale
-    tex = cv2.remap(
-        periodic_noise(rng), u.astype(np.float32), v.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
-    )
+    tile = _tiles(rng)
+    fields = cv2.remap(tile, u.astype(np.float32), v.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    tex = fields[..., 0]
     gain = tex * np.float32(mat.texture)
     gain += np.float32(1.0)
     np.clip(gain, 0.3, 2.0, out=gain)
+    on_road = sem == SemanticClass.ROAD
+    if mat.patches > 0 and on_road.any():
+        # Repairs: asphalt of another shade in blobs covering about ``patches`` of the road.
+        lo = float(np.quantile(tile[..., 2], 1.0 - mat.patches))
+        patch = _blend(fields[..., 2], lo, 0.05) * on_road
+        gain *= np.float32(1.0) + np.float32(mat.patch_gain - 1.0) * patch
     alb *= gain[..., None]
 
     s, z = hits.lateral, p[2]
     walk = sem == SemanticClass.SIDEWALK
-    if walk.any():
+    if walk.any() and mat.sidewalk_joints:
         pitch = 0.6
         sw, zw = s[walk], z[walk]
         joints = (np.mod(zw, pitch) < 0.025) | (np.mod(sw, pitch) < 0.025)
         rows, cols = np.nonzero(walk)
         alb[rows[joints], cols[joints]] *= 0.8
-    on_road = sem == SemanticClass.ROAD
     if on_road.any() and (mat.centre_line or mat.edge_lines):
         half = 0.5 * road.width
         rows, cols = np.nonzero(on_road)
         sr, zr = np.abs(s[rows, cols]), z[rows, cols]
         marks = np.zeros(sr.shape, dtype=bool)
         if mat.centre_line:
-            marks |= (sr < 0.07) & (np.mod(zr, 9.0) < 3.0)
+            dash = np.floor(zr / 9.0)
+            # A dash is missing where a hash of its index falls below dash_missing (same dashes every frame).
+            kept = np.mod(np.sin(dash * 12.9898 + 78.233 * mat.dash_missing) * 43758.5453, 1.0) >= mat.dash_missing
+            marks |= (sr < 0.07) & (np.mod(zr, 9.0) < 3.0) & kept
         if mat.edge_lines:
             marks |= (sr > half - 0.35) & (sr < half - 0.2)
         if marks.any():
             r, c = rows[marks], cols[marks]
-            wear = np.clip(1.0 + 0.3 * tex[r, c], 0.5, 1.3)[:, None]
-            alb[r, c] = mat.marking.astype(np.float32) * wear
-    return alb, tex
+            paint = mat.marking.astype(np.float32) * np.clip(1.0 + 0.3 * tex[r, c], 0.5, 1.3)[:, None]
+            # Worn paint: blotches where the asphalt shows through, more of them the higher the wear.
+            cover = np.clip(1.0 - mat.marking_wear * (1.0 + fields[r, c, 1] + 0.5 * tex[r, c]), 0.0, 1.0)[:, None]
+            alb[r, c] = cover * paint + (1.0 - cover) * alb[r, c]
+    return alb, fields, tile
 
 
 def rain_streaks(size: tuple[int, int], rng: np.random.Generator, density: float) -> np.ndarray:
@@ -146,6 +168,21 @@ def _sky_and_glare(scene: Scene, rays: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return _upsample(sky.astype(np.float32), scene.camera.size), glare
 
 
+def canopy_shade(hits: Hits, light: np.ndarray, cover: float, height: float, blobs: np.ndarray) -> np.ndarray:
+    """``(H, W)`` float32 in ``[0, 1]``: shade of foliage outside the view, a layer of blobs at ``height`` metres
+    covering about ``cover`` of the sky, projected along the light onto everything below it."""
+    p = hits.points
+    up = np.float32(height) - p[1]
+    reach = up / np.float32(light[1])  # distance along the light to the canopy layer
+    scale = np.float32(_TEXELS_PER_M * 0.5)
+    u = (p[0] + reach * np.float32(light[0])) * scale
+    v = (p[2] + reach * np.float32(light[2])) * scale
+    field = cv2.remap(blobs, u.astype(np.float32), v.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    shade = _blend(field, float(np.quantile(blobs, 1.0 - cover)), 0.15)
+    shade[(up <= 0) | (hits.prim < 0)] = 0.0
+    return shade
+
+
 def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray | None = None) -> np.ndarray:
     """Render the frame: ``(H, W, 3)`` float32 RGB in ``[0, 1]``.
 
@@ -163,11 +200,23 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
     sky = hits.prim < 0
     L = lt.sun_dir.astype(np.float32)
 
-    alb, _ = albedo(scene, hits, rng)
+    alb, fields, tile = albedo(scene, hits, rng)
     ndotl = np.maximum(L[0] * n[0] + L[1] * n[1] + L[2] * n[2], 0.0)
     if lt.sun_color.max() > 0.15 and L[1] > 0.0:
         lit = (~sky) & (ndotl > 0) & (depth < 150.0)
         ndotl[shadowed(scene, hits, lt.sun_dir, lit)] = 0.0
+        if lt.canopy > 0 and L[1] > 0.05:
+            ndotl *= np.float32(1.0) - canopy_shade(hits, L, lt.canopy, lt.canopy_height, tile[..., 1])
+    ground = (hits.semantic == SemanticClass.ROAD) | (hits.semantic == SemanticClass.SIDEWALK)
+    ground |= hits.semantic == SemanticClass.CURB
+    wet = None
+    if lt.wetness > 0.05:
+        # Wet asphalt is darker (water fills its pores) and mirrors the light; in puddles and wet tracks only
+        # where ``puddles``, about half the ground.
+        wet = np.where(ground, np.float32(lt.wetness), np.float32(0.0))
+        if lt.puddles:
+            wet *= _blend(fields[..., 1], float(np.quantile(tile[..., 1], 0.5)), 0.4)
+        alb *= (np.float32(1.0) - np.float32(0.5) * wet)[..., None]
     # Scalar light terms, mixed into RGB by one 3 x k colour matrix (cv2.transform).
     terms = [np.float32(0.6) + np.float32(0.4) * np.maximum(n[1], 0.0), ndotl]
     colours = [lt.ambient, lt.sun_color]
@@ -182,24 +231,24 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
         facing = np.maximum(-(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]), 0.0) * depth / np.maximum(dist, 1e-3)
         terms.append((lt.headlights * cone * facing / (1.0 + (dist / 6.0) ** 2)).astype(np.float32))
         colours.append(np.array([1.0, 0.95, 0.85]))
-    if lt.street_lamps > 0 and scene.cylinders:
+    poles = [c for c in scene.cylinders if c.cls == SemanticClass.POLE]
+    if lt.street_lamps > 0 and poles:
         p = hits.points
         glow = np.zeros((h, w), np.float32)
-        for pole in sorted(scene.cylinders, key=lambda c: c.z)[:4]:
+        for pole in sorted(poles, key=lambda c: c.z)[:4]:
             rx, ry, rz = pole.x - p[0], pole.y1 - p[1], pole.z - p[2]
             r2 = rx * rx + ry * ry + rz * rz
             cos = np.maximum(rx * n[0] + ry * n[1] + rz * n[2], 0.0) / np.sqrt(r2 + 1e-6)
             glow += (lt.street_lamps * cos / (1.0 + r2 / 9.0)).astype(np.float32)
         terms.append(glow)
         colours.append(np.array([1.0, 0.8, 0.5]))
-    if lt.wetness > 0.05 and L[1] > 0:
+    if wet is not None and L[1] > 0:
         # Wet asphalt: a tight highlight of the sun (Blinn-Phong, exponent ~60) hiding the road texture.
-        ground = (hits.semantic == SemanticClass.ROAD) | (hits.semantic == SemanticClass.SIDEWALK)
         inv = 1.0 / np.sqrt((d * d).sum(axis=0))
         hx, hy, hz = L[0] - d[0] * inv, L[1] - d[1] * inv, L[2] - d[2] * inv
         nh = (n[0] * hx + n[1] * hy + n[2] * hz) / np.sqrt(hx * hx + hy * hy + hz * hz + 1e-9)
         spec = np.where(ground & (ndotl > 0), np.exp(60.0 * (nh - 1.0)), 0.0).astype(np.float32)
-        spec_term = np.float32(lt.wetness) * spec
+        spec_term = wet * spec
     else:
         spec_term = None
     M = np.stack(colours, axis=1).astype(np.float32)  # (3, k)
@@ -208,13 +257,12 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
     if spec_term is not None:
         rgb += cv2.merge([spec_term * np.float32(c) for c in lt.sun_color])
 
-    if lt.wetness > 0.3:
+    if wet is not None and lt.wetness > 0.3:
         # A wet surface mirrors the sky, most at grazing angles (Schlick's Fresnel term): the far road
         # turns sky-coloured and its texture disappears.
-        ground = (hits.semantic == SemanticClass.ROAD) | (hits.semantic == SemanticClass.SIDEWALK)
         cos = np.clip(-(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) / np.sqrt((d * d).sum(axis=0)), 0.0, 1.0)
         fresnel = np.where(ground, np.float32(0.04) + np.float32(0.96) * (1.0 - cos) ** 5, 0.0)
-        fresnel *= np.float32(0.6 * lt.wetness)
+        fresnel *= np.float32(0.6) * wet
         rgb *= (1.0 - fresnel)[..., None]
         rgb += fresnel[..., None] * lt.sky_horizon.astype(np.float32)
     sky_rgb, glare = _sky_and_glare(scene, d)

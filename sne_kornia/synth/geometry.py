@@ -2,12 +2,14 @@
 
 Primitive types and their intersection:
 
-* ground levels (road surface, raised sidewalk/terrain on either side): the surface
-  ``Y = slope Z + vcurve Z^2 + level``, a quadratic in the ray parameter, masked by the lateral region;
+* ground pieces (the two cambered halves of the road; the raised sidewalk or terrain on either side): the
+  surfaces ``Y = slope Z + vcurve Z^2 + level + g s`` with ``s = X - centre(Z)`` the lateral offset and ``g`` the
+  piece's cross slope, each a quadratic in the ray parameter, masked by its lateral region;
 * curb faces: the vertical parabolic cylinders ``X = centre(Z) +- width / 2`` (quadratic), kept between the
-  road surface and the sidewalk top;
-* boxes (vehicles, buildings, walls) and vertical cylinders (poles): their :attr:`~sne_kornia.synth.scene.Box.shape`,
-  a primitive of :mod:`sne_kornia.normals.primitives` (the ray caster the analytic scenes use too).
+  road edge and the sidewalk top;
+* boxes (vehicles, buildings, walls), vertical cylinders (poles, tree trunks) and balls (tree crowns): their
+  :attr:`~sne_kornia.synth.scene.Box.shape`, a primitive of :mod:`sne_kornia.normals.primitives` (the ray
+  caster the analytic scenes use too).
 
 Objects are only tested on the pixels inside their projected screen rectangle, which keeps the cost of a
 frame close to that of the ground alone. Rays are scaled so the ray parameter ``t`` is the camera depth.
@@ -21,19 +23,21 @@ import numpy as np
 
 from sne_kornia.normals.primitives import quadratic_roots
 from sne_kornia.synth.camera import Camera
-from sne_kornia.synth.scene import Box, Cylinder, Road, Scene, SemanticClass
+from sne_kornia.synth.scene import Road, Scene, SemanticClass
 
 T_MAX = 300.0  # metres of camera depth; rays that hit nothing nearer see the sky
 T_MIN = 1e-4  # metres: a ray meets nothing nearer its origin (no self-hits of shadow rays)
 
-# Fixed primitive ids; boxes follow, then cylinders.
+# Fixed primitive ids; boxes follow, then cylinders (then canopies).
 PRIM_SKY = -1
-PRIM_ROAD_LEVEL = 0
-PRIM_LEFT_RAISED = 1
-PRIM_RIGHT_RAISED = 2
+PRIM_ROAD_RIGHT = 0  # the right half of the road, or all of it when both halves share one cross slope
+PRIM_LEFT_SIDE = 1
+PRIM_RIGHT_SIDE = 2
 PRIM_LEFT_CURB = 3
 PRIM_RIGHT_CURB = 4
-PRIM_FIRST_OBJECT = 5
+PRIM_ROAD_LEFT = 5
+PRIM_FIRST_OBJECT = 6
+ROAD_PRIMS = (PRIM_ROAD_RIGHT, PRIM_ROAD_LEFT)
 
 
 @dataclass
@@ -57,32 +61,27 @@ class Hits:
     lateral: np.ndarray
 
 
-def ground_level_t(road: Road, height: float, level: float, d: np.ndarray, _ab: tuple | None = None) -> np.ndarray:
-    """Ray parameter of the first hit of ``Y = ground(Z) + level`` from ``(0, height, 0)`` along ``d``.
+def surface_t(road: Road, height: float, level: float, g: float, d: np.ndarray) -> np.ndarray:
+    """Ray parameter of the first hit of ``Y = ground(Z) + level + g * s`` from ``(0, height, 0)`` along ``d``.
 
-    With ``f(t) = a t^2 + b t + c`` the ray's height above the surface, ``c > 0`` (the camera is above every
-    level) and the entry root is ``c / q`` where the ray descends (``b < 0``); a sagging road (``a < 0``)
-    can also be reached by a rising ray, at ``q / a``; a crest (``a > 0``) may be missed (``disc < 0``).
+    The ray's height above the surface is ``f(t) = a t^2 + b t + c`` with ``c = f(0) > 0`` (the camera is above
+    every piece): the first root is ``c / q`` where the ray descends (``b < 0``); where it rises it can still
+    meet a surface curving up towards it (``a < 0``), at ``q / a``; otherwise (``a >= 0``, ``b >= 0``) never.
     """
-    a, b, bb = _ab if _ab is not None else _ground_coefficients(road, d)
-    c = height - level
+    dx, dy, dz = d
+    c = height - level + g * road.x0
     if c <= 0:
-        raise ValueError(f"the camera must be above the surface: height {height} <= level {level}")
+        raise ValueError(f"the camera must be above the surface: height {height} <= level {level - g * road.x0}")
+    a_coef = 0.5 * g * road.curvature - road.vcurve
+    a = a_coef * (dz * dz)
+    b = dy - road.slope * dz - g * dx if g else dy - road.slope * dz
     with np.errstate(all="ignore"):
-        disc = bb - (4.0 * c) * a
-        sq = np.sqrt(disc)  # NaN where disc < 0 (crest only), which the comparisons below reject
+        disc = b * b - (4.0 * c) * a
+        sq = np.sqrt(disc)  # NaN where disc < 0, which the comparisons below reject
         q = -0.5 * (b + np.copysign(sq, b))
-        t = np.where(b < 0, c / q, q / a if road.vcurve > 0 else np.inf)
+        t = np.where(b < 0, c / q, q / a if a_coef < 0 else np.inf)
         t = np.where(t > T_MIN, t, np.inf)  # NaN -> inf as well
     return t.astype(d.dtype, copy=False)
-
-
-def _ground_coefficients(road: Road, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``a``, ``b``, ``b^2`` of the ground quadratic: the same for every level (only ``c`` differs)."""
-    dz = d[2]
-    a = (-road.vcurve) * (dz * dz)
-    b = d[1] - road.slope * dz
-    return a, b, b * b
 
 
 def curb_t(road: Road, height: float, edge: float, lo_level: float, hi_level: float, d: np.ndarray) -> np.ndarray:
@@ -150,52 +149,59 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
     half = 0.5 * road.width
     o = cam.origin.astype(d.dtype)
 
-    ab = _ground_coefficients(road, d)
+    g_left, g_right = road.camber
+    # The ground pieces: (id, level, cross slope, lateral region); one road piece when both halves are one plane.
+    pieces: list[tuple[int, float, float, str]] = []
+    if g_left == g_right:
+        pieces.append((PRIM_ROAD_RIGHT, 0.0, g_right, "road"))
+    else:
+        pieces += [(PRIM_ROAD_LEFT, 0.0, g_left, "road_left"), (PRIM_ROAD_RIGHT, 0.0, g_right, "road_right")]
+    pieces.append((PRIM_LEFT_SIDE, road.side_level(-1.0), 0.0, "left"))
+    pieces.append((PRIM_RIGHT_SIDE, road.side_level(1.0), 0.0, "right"))
+    b0 = d[1] - road.slope * d[2]  # the ray's climb relative to ground(Z), per unit of t
     band = slice(0, d.shape[1])
-    if road.vcurve <= 0:
-        # Without a sag, only descending rays (b < 0) reach the ground: skip the rows above the horizon.
-        down = np.flatnonzero((ab[1] < 0).any(axis=1))
+    if all(0.5 * g * road.curvature - road.vcurve >= 0 for _, _, g, _ in pieces):
+        # Without a sag, only rays descending relative to a piece reach it: skip the rows above the horizon.
+        g_max = max(abs(g_left), abs(g_right))
+        down = np.flatnonzero((b0 - g_max * np.abs(d[0]) < 0).any(axis=1))
         band = slice(int(down[0]), int(down[-1]) + 1) if down.size else slice(0, 0)
-    db, abb = d[:, band], tuple(x[band] for x in ab)
+    db = d[:, band]
     tb, pb = t_best[band], prim[band]
 
     def lateral_at(t: np.ndarray) -> np.ndarray:
         with np.errstate(invalid="ignore"):
             return t * db[0] - road.centre(t * db[2])
 
-    # Road level: everything at road height, i.e. the road plus any side without a sidewalk.
-    t = ground_level_t(road, h, 0.0, db, abb)
-    s = lateral_at(t)
-    keep = np.ones(t.shape, dtype=bool)
-    if road.left.sidewalk:
-        keep &= s >= -half
-    if road.right.sidewalk:
-        keep &= s <= half
-    _update(tb, pb, np.where(keep, t, np.inf), PRIM_ROAD_LEVEL)
-    for pid, side, sign in ((PRIM_LEFT_RAISED, road.left, -1.0), (PRIM_RIGHT_RAISED, road.right, 1.0)):
-        if not side.sidewalk:
-            continue
-        t = ground_level_t(road, h, side.level, db, abb)
+    for pid, level, g, region in pieces:
+        t = surface_t(road, h, level, g, db)
         s = lateral_at(t)
-        _update(tb, pb, np.where(sign * s > half, t, np.inf), pid)
+        if region == "road":
+            inside = np.abs(s) <= half
+        elif region == "road_left":
+            inside = (s < 0) & (s >= -half)
+        elif region == "road_right":
+            inside = (s >= 0) & (s <= half)
+        else:
+            inside = s < -half if region == "left" else s > half
+        _update(tb, pb, np.where(inside, t, np.inf), pid)
     if road.left.sidewalk or road.right.sidewalk:
-        # A ray that meets a curb face passes under the sidewalk top and above the masked road level, so
-        # no ground level has caught it yet: only those pixels are tested. Without a sag (vcurve <= 0) the
-        # ray must also descend relative to the road (b < 0), else its height above the road only grows.
+        # A ray that meets a curb face passes under the sidewalk top and above the road edge, so no ground
+        # piece has caught it yet: only those pixels are tested. Without a sag (vcurve <= 0) the ray must also
+        # descend relative to ground(Z) (b0 < 0), else its height above the curb's foot only grows.
         todo = prim == PRIM_SKY
         if road.vcurve <= 0:
-            todo &= ab[1] < 0
+            todo &= b0 < 0
         rows, cols = np.nonzero(todo)
         dd = d[:, rows, cols]
         for pid, side, sign in ((PRIM_LEFT_CURB, road.left, -1.0), (PRIM_RIGHT_CURB, road.right, 1.0)):
             if not side.sidewalk:
                 continue
-            t = curb_t(road, h, sign * half, 0.0, side.level, dd)
+            t = curb_t(road, h, sign * half, road.edge_height(sign), road.side_level(sign), dd)
             closer = t < t_best[rows, cols]
             t_best[rows[closer], cols[closer]] = t[closer]
             prim[rows[closer], cols[closer]] = pid
 
-    objects: list[Box | Cylinder] = [*scene.boxes, *scene.cylinders]
+    objects = scene.objects
     normals = np.zeros(d.shape, dtype=d.dtype)  # objects write theirs here; ground and curbs follow below
     rects: list[tuple[int, int, int, int] | None] = []
     for k, obj in enumerate(objects):
@@ -221,13 +227,16 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
 
 
 def _scene_normals(scene: Scene, prim: np.ndarray, p: np.ndarray, d: np.ndarray, n: np.ndarray) -> None:
-    """Fill the normals of the ground levels and curbs into ``n`` (objects' are already there)."""
+    """Fill the normals of the ground pieces and curbs into ``n`` (objects' are already there)."""
     road = scene.road
-    ground = (prim >= PRIM_ROAD_LEVEL) & (prim <= PRIM_RIGHT_RAISED)
-    # Gradient of Y - ground(Z): (0, 1, -(slope + 2 vcurve Z)), the same for every level; it always faces
-    # the camera, which sees every level from above.
-    gz = (-2.0 * road.vcurve) * p[2] - road.slope
-    inv = 1.0 / np.sqrt(1.0 + gz * gz)
+    ground = ((prim >= PRIM_ROAD_RIGHT) & (prim <= PRIM_RIGHT_SIDE)) | (prim == PRIM_ROAD_LEFT)
+    # Gradient of Y - ground(Z) - level - g s(X, Z): (-g, 1, -(slope + 2 vcurve Z) + g curvature Z); it always
+    # faces the camera, which sees every piece from above.
+    g_left, g_right = road.camber
+    g = np.where(prim == PRIM_ROAD_RIGHT, g_right, np.where(prim == PRIM_ROAD_LEFT, g_left, 0.0)).astype(p.dtype)
+    gz = (-2.0 * road.vcurve) * p[2] - road.slope + road.curvature * g * p[2]
+    inv = 1.0 / np.sqrt(1.0 + g * g + gz * gz)
+    n[0] = np.where(ground, -g * inv, n[0])
     n[1] = np.where(ground, inv, n[1])
     n[2] = np.where(ground, gz * inv, n[2])
     curb = (prim == PRIM_LEFT_CURB) | (prim == PRIM_RIGHT_CURB)
@@ -245,16 +254,16 @@ def _semantics(scene: Scene, objects: list, rects: list, prim: np.ndarray, later
     road = scene.road
     half = 0.5 * road.width
     sem = np.zeros(prim.shape, dtype=np.uint8)
-    at_road_level = prim == PRIM_ROAD_LEVEL
-    on_road = at_road_level & (np.abs(lateral) <= half)
-    sem[on_road] = SemanticClass.ROAD
-    sem[at_road_level & ~on_road] = SemanticClass.TERRAIN
-    for pid, side in ((PRIM_LEFT_RAISED, road.left), (PRIM_RIGHT_RAISED, road.right)):
+    sem[(prim == PRIM_ROAD_RIGHT) | (prim == PRIM_ROAD_LEFT)] = SemanticClass.ROAD
+    for pid, side in ((PRIM_LEFT_SIDE, road.left), (PRIM_RIGHT_SIDE, road.right)):
         m = prim == pid
         if m.any():
-            walk = np.abs(lateral) - half <= side.sidewalk_width
-            sem[m & walk] = SemanticClass.SIDEWALK
-            sem[m & ~walk] = SemanticClass.TERRAIN
+            if side.sidewalk:
+                walk = np.abs(lateral) - half <= side.sidewalk_width
+                sem[m & walk] = SemanticClass.SIDEWALK
+                sem[m & ~walk] = SemanticClass.TERRAIN
+            else:
+                sem[m] = SemanticClass.TERRAIN
     sem[(prim == PRIM_LEFT_CURB) | (prim == PRIM_RIGHT_CURB)] = SemanticClass.CURB
     for k, (obj, rect) in enumerate(zip(objects, rects)):
         if rect is not None:
@@ -276,7 +285,7 @@ def _ground_min(road: Road, z0: float, z1: float) -> float:
 def shadowed(scene: Scene, hits: Hits, light_dir: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     """Hard shadows: ``(H, W)`` bool, True where a ray from the hit point towards ``light_dir`` is blocked.
 
-    Boxes and poles cast shadows (curbs' own shadows are a few centimetres; boxes with ``casts_shadow``
+    Boxes, poles, trunks and crowns cast shadows (curbs' own shadows are a few centimetres; boxes with ``casts_shadow``
     False are skipped). Every test is an exact ray-primitive intersection; two conservative filters only
     choose which pixels are tested against an occluder: the screen rectangle of its shadow volume (the
     occluder swept along ``-light_dir`` down to the lowest ground it can reach), and, in light space (the
@@ -302,7 +311,7 @@ def shadowed(scene: Scene, hits: Hits, light_dir: np.ndarray, candidates: np.nda
     e2 = np.cross(light, e1)
     basis = np.stack([e1, e2, light])
     ls = np.einsum("ij,jhw->ihw", basis.astype(dt), origins)
-    objects: list[Box | Cylinder] = [*scene.boxes, *scene.cylinders]
+    objects = scene.objects
     for obj in objects:
         if not getattr(obj, "casts_shadow", True):
             continue

@@ -105,6 +105,9 @@ class Lighting:
     noise: float  # image noise sigma
     exposure: float
     rain: float = 0.0  # density of rain streaks (0 none .. 1 heavy)
+    puddles: bool = False  # wetness in patches (puddles, wet tracks) rather than everywhere
+    canopy: float = 0.0  # share of the ground in the shade of foliage outside the view (0: none)
+    canopy_height: float = 8.0  # metres: height of that foliage, which sets where its shadows fall
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -115,7 +118,10 @@ def sample_lighting(rng: np.random.Generator, condition: str) -> Lighting:
     """Draw the light, sky, atmosphere and camera-noise settings of one frame under ``condition``."""
     azimuth = rng.uniform(-np.pi, np.pi)
     if condition == "day":
-        elev = rng.uniform(np.radians(25), np.radians(70))
+        elev = rng.uniform(np.radians(12), np.radians(65))
+        # Half of the days have the sun beside the road: the shadows of what stands there cross it.
+        if rng.random() < 0.5:
+            azimuth = rng.choice([-1.0, 1.0]) * rng.uniform(np.radians(50), np.radians(130))
         sun_color = np.array([1.0, 0.97, 0.9]) * rng.uniform(2.2, 3.0)
         ambient = np.array([0.55, 0.62, 0.75]) * rng.uniform(0.5, 0.8)
         zenith, horizon = np.array([0.25, 0.45, 0.85]), np.array([0.7, 0.8, 0.95])
@@ -157,6 +163,11 @@ def sample_lighting(rng: np.random.Generator, condition: str) -> Lighting:
         raise ValueError(f"condition must be one of {CONDITIONS}, got {condition!r}")
     if condition != "rain":
         rain = 0.0
+    puddles = bool(rng.random() < 0.5)
+    if condition in ("day", "sunset") and rng.random() < 0.25:
+        wet = rng.uniform(0.5, 0.9)  # after the rain: wet, darkened asphalt under a clear sky
+    canopy = float(rng.uniform(0.25, 0.6)) if rng.random() < 0.35 else 0.0
+    canopy_height = float(rng.uniform(5.0, 10.0))
     sun = np.array([np.sin(azimuth) * np.cos(elev), np.sin(elev), np.cos(azimuth) * np.cos(elev)])
     return Lighting(
         condition=condition,
@@ -174,4 +185,7 @@ def sample_lighting(rng: np.random.Generator, condition: str) -> Lighting:
         noise=float(noise),
         exposure=float(exposure),
         rain=rain,
+        puddles=puddles,
+        canopy=canopy,
+        canopy_height=canopy_height,
     )

@@ -24,11 +24,14 @@ from sne_kornia.synth.lighting import (
     draw_condition,
     sample_lighting,
 )
+from sne_kornia.synth.materials import Materials, sample_materials
 
 # Lighting and CONDITIONS live in synth.lighting; they are re-exported here, where scenes are put together.
 __all__ = [
     "CONDITIONS",
+    "Ball",
     "Box",
+    "Canopy",
     "Cylinder",
     "Lighting",
     "Materials",
@@ -52,6 +55,7 @@ class SemanticClass(IntEnum):
     POLE = 6
     BUILDING = 7
     WALL = 8
+    VEGETATION = 9
 
 
 @dataclass(frozen=True)
@@ -64,17 +68,20 @@ class Side:
 
     @property
     def level(self) -> float:
-        """Height of everything beyond the road edge on this side, above the road surface."""
+        """Height of everything beyond the road edge on this side, above the road's edge (the gutter)."""
         return self.curb_height if self.sidewalk else 0.0
 
 
 @dataclass(frozen=True)
 class Road:
-    """A road whose centre line curves in the ground plane and whose surface slopes gently.
+    """A road whose centre line curves in the ground plane, whose surface slopes gently and is cambered.
 
-    Centre line ``X = x0 + curvature / 2 * Z**2``; surface height ``Y = slope * Z + vcurve * Z**2`` (the
-    camera's ground point is the origin). The lateral offset ``s = X - centre(Z)`` decides the region:
-    ``|s| <= width / 2`` is road; beyond the edges each :class:`Side` starts.
+    Centre line ``X = x0 + curvature / 2 * Z**2``; the lateral offset ``s = X - centre(Z)`` decides the region:
+    ``|s| <= width / 2`` is road; beyond the edges each :class:`Side` starts. Along the road the reference
+    height is ``ground(Z) = slope * Z + vcurve * Z**2`` (the camera's ground point is the origin); across it,
+    each half falls or rises linearly: the road surface is ``ground(Z) + camber[0] * s`` left of the centre line
+    (``s < 0``) and ``ground(Z) + camber[1] * s`` right of it; a crown has ``camber = (k, -k)``, a one-sided
+    (superelevated) road ``(k, k)``. Every side sits at the height of its road edge plus its :attr:`Side.level`.
     """
 
     width: float
@@ -84,12 +91,28 @@ class Road:
     vcurve: float
     left: Side
     right: Side
+    camber: tuple[float, float] = (0.0, 0.0)
 
     def centre(self, z: np.ndarray | float) -> np.ndarray | float:
         return self.x0 + 0.5 * self.curvature * z * z
 
     def ground(self, z: np.ndarray | float) -> np.ndarray | float:
         return self.slope * z + self.vcurve * z * z
+
+    def surface(self, s: np.ndarray | float, z: np.ndarray | float) -> np.ndarray | float:
+        """Height of the road surface (its halves' planes extended) at lateral offset ``s`` and ``Z``."""
+        return self.ground(z) + np.where(np.asarray(s) < 0, self.camber[0], self.camber[1]) * s
+
+    def side_level(self, sign: float) -> float:
+        """Height above ``ground(Z)`` of the left (``sign < 0``) or right side's top: road edge + side level."""
+        half = 0.5 * self.width
+        if sign < 0:
+            return -self.camber[0] * half + self.left.level
+        return self.camber[1] * half + self.right.level
+
+    def edge_height(self, sign: float) -> float:
+        """Height above ``ground(Z)`` of the left (``sign < 0``) or right road edge (the foot of its curb)."""
+        return (-self.camber[0] if sign < 0 else self.camber[1]) * 0.5 * self.width
 
     def heading(self, z: float) -> float:
         """Yaw of the road direction at ``Z`` (positive turns right)."""
@@ -157,18 +180,54 @@ class Cylinder:
 
 
 @dataclass(frozen=True)
-class Materials:
-    """Albedos and texture settings; sidewalks are often given the road's colour on purpose."""
+class Ball:
+    """A sphere with the ray-casting interface of the other shapes (``corners``; ``intersect`` with normals
+    or, for shadow rays, without)."""
 
-    road: np.ndarray
-    sidewalk: np.ndarray
-    curb: np.ndarray
-    terrain: np.ndarray
-    marking: np.ndarray
-    texture: float  # relative albedo noise amplitude
-    centre_line: bool
-    edge_lines: bool
-    sidewalk_like_road: bool
+    center: tuple[float, float, float]
+    radius: float
+
+    def corners(self) -> np.ndarray:
+        """``(8, 3)`` world corners of its bounding box."""
+        signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=float)
+        return np.asarray(self.center)[None] + self.radius * signs
+
+    def intersect(self, origin, directions, t_min: float = 0.0, with_normals: bool = True):
+        """Entry point along rays ``origin + t * directions`` (either may be ``(3,)`` or ``(3, ...)``): ``t``
+        (``inf`` for a miss), and with ``with_normals`` the ``(3, ...)`` outward unit normals."""
+        rel = [origin[i] - self.center[i] for i in range(3)]
+        a = directions[0] * directions[0] + directions[1] * directions[1] + directions[2] * directions[2]
+        half_b = directions[0] * rel[0] + directions[1] * rel[1] + directions[2] * rel[2]
+        c = rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] - self.radius**2
+        with np.errstate(invalid="ignore"):
+            disc = half_b * half_b - a * c
+            t = (-half_b - np.sqrt(disc)) / a
+        t = np.where((disc >= 0) & (t > t_min), t, np.inf)
+        if not with_normals:
+            return t
+        tt = np.where(np.isfinite(t), t, 0.0)
+        normal = np.stack([r + tt * d for r, d in zip(rel, directions)])
+        # Renormalised rather than divided by the radius: in float32, rel + t d loses digits far away.
+        return t, normal / np.maximum(np.sqrt((normal * normal).sum(axis=0)), 1e-12)
+
+
+@dataclass(frozen=True)
+class Canopy:
+    """A tree's crown: a ball of foliage (the trunk is a :class:`Cylinder`); its geometry is :attr:`shape`."""
+
+    x: float
+    y: float
+    z: float
+    radius: float
+    cls: SemanticClass
+    color: tuple[float, float, float]
+
+    @cached_property
+    def shape(self) -> Ball:
+        return Ball((self.x, self.y, self.z), self.radius)
+
+    def corners(self) -> np.ndarray:
+        return self.shape.corners()
 
 
 @dataclass(frozen=True)
@@ -179,6 +238,12 @@ class Scene:
     cylinders: list[Cylinder] = field(default_factory=list)
     lighting: Lighting | None = None
     materials: Materials | None = None
+    canopies: list[Canopy] = field(default_factory=list)
+
+    @property
+    def objects(self) -> list[Box | Cylinder | Canopy]:
+        """Every object, in primitive-id order: boxes, cylinders, canopies."""
+        return [*self.boxes, *self.cylinders, *self.canopies]
 
 
 def _sample_side(rng: np.random.Generator, p_sidewalk: float) -> Side:
@@ -193,6 +258,14 @@ def _sample_road(rng: np.random.Generator) -> Road:
         right = _sample_side(rng, 1.0)  # most frames should show a curb
     curvature = float(rng.choice([0.0, 1.0], p=[0.3, 0.7]) * rng.uniform(-1.0, 1.0) / 120.0)
     width = float(rng.uniform(6.0, 10.0))
+    # Cross slope: most roads are crowned (both halves fall 1-3 % towards their edges), the others tilt to one
+    # side; the curbs stand on the edges, so the road's normals differ from the sidewalks' by 0.5-2 degrees.
+    if rng.random() < 0.7:
+        k = float(rng.uniform(0.01, 0.03))
+        camber = (k, -k)
+    else:
+        k = float(rng.uniform(-0.03, 0.03))
+        camber = (k, k)
     return Road(
         width=width,
         x0=float(rng.uniform(-0.3, 0.3) * width),
@@ -201,36 +274,7 @@ def _sample_road(rng: np.random.Generator) -> Road:
         vcurve=float(rng.uniform(-1.0, 1.0) * 1e-4),
         left=left,
         right=right,
-    )
-
-
-def _sample_materials(rng: np.random.Generator) -> Materials:
-    grey = rng.uniform(0.12, 0.35)
-    road = np.clip(grey * (1.0 + rng.normal(0.0, 0.06, 3)), 0.02, 1.0)
-    like_road = bool(rng.random() < 0.7)
-    if like_road:
-        # The paper's failure case: pavement the colour of asphalt; only the curb's geometry tells them apart.
-        sidewalk = np.clip(road * (1.0 + rng.normal(0.0, 0.04, 3)) * rng.uniform(0.95, 1.12), 0.02, 1.0)
-    else:
-        sidewalk = np.clip(rng.uniform(0.25, 0.55) * (1.0 + rng.normal(0.0, 0.08, 3)), 0.02, 1.0)
-    curb = np.clip(sidewalk * rng.uniform(1.0, 1.3), 0.02, 1.0)
-    kind = rng.choice(["grass", "dirt", "gravel"], p=[0.55, 0.25, 0.2])
-    if kind == "grass":
-        terrain = np.array([0.12, 0.25, 0.06]) * rng.uniform(0.7, 1.3, 3)
-    elif kind == "dirt":
-        terrain = np.array([0.3, 0.22, 0.14]) * rng.uniform(0.8, 1.2, 3)
-    else:
-        terrain = np.clip(road * rng.uniform(0.9, 1.3), 0.02, 1.0)
-    return Materials(
-        road=road,
-        sidewalk=sidewalk,
-        curb=curb,
-        terrain=terrain,
-        marking=np.array([0.75, 0.75, 0.72]) * rng.uniform(0.7, 1.0),
-        texture=float(rng.uniform(0.1, 0.35)),
-        centre_line=bool(rng.random() < 0.6),
-        edge_lines=bool(rng.random() < 0.4),
-        sidewalk_like_road=like_road,
+        camber=camber,
     )
 
 
@@ -254,7 +298,8 @@ def _sample_vehicles(rng: np.random.Generator, road: Road) -> list[Box]:
         yaw = road.heading(z) + float(rng.normal(0.0, 0.05))
         width, length = float(rng.uniform(1.6, 2.0)), float(rng.uniform(3.8, 5.0))
         body_h = float(rng.uniform(0.7, 1.0))
-        base = float(road.ground(z)) - 0.05  # sink a little: the ground under a 4 m box is not exactly flat
+        # Sink a little: the (cambered, sloped) road under a 4 m box is not flat.
+        base = float(road.surface(s, z)) - 0.05 - abs(road.camber[0 if s < 0 else 1])  # 1 m: half a car
         colour = _colour(rng, 0.03, 0.85)
         boxes.append(Box(x, z, base + 0.3, width, body_h, length, yaw, SemanticClass.VEHICLE, colour))
         # Wheels region: a darker, narrower box under the body so the car touches the road.
@@ -298,7 +343,7 @@ def _sample_roadside(rng: np.random.Generator, road: Road) -> tuple[list[Box], l
                     Box(
                         x,
                         zc,
-                        float(road.ground(zc)) + side.level - 0.5,
+                        float(road.ground(zc)) + road.side_level(sign) - 0.5,
                         depth,
                         float(rng.uniform(4.0, 20.0)),
                         length,
@@ -318,7 +363,7 @@ def _sample_roadside(rng: np.random.Generator, road: Road) -> tuple[list[Box], l
                     Box(
                         x,
                         zc,
-                        float(road.ground(zc)) + side.level - 0.3,
+                        float(road.ground(zc)) + road.side_level(sign) - 0.3,
                         0.3,
                         float(rng.uniform(1.0, 3.0)),
                         10.05,
@@ -330,7 +375,7 @@ def _sample_roadside(rng: np.random.Generator, road: Road) -> tuple[list[Box], l
         for _ in range(int(rng.integers(0, 5))):
             z = float(rng.uniform(4.0, 70.0))
             x = float(road.centre(z)) + sign * (0.5 * road.width + rng.uniform(0.3, 1.0))
-            base = float(road.ground(z)) + side.level - 0.2
+            base = float(road.ground(z)) + road.side_level(sign) - 0.2
             poles.append(
                 Cylinder(
                     x,
@@ -343,6 +388,30 @@ def _sample_roadside(rng: np.random.Generator, road: Road) -> tuple[list[Box], l
                 )
             )
     return boxes, poles
+
+
+def _sample_trees(rng: np.random.Generator, road: Road) -> tuple[list[Cylinder], list[Canopy]]:
+    """Rows of trees beside the road (on the sidewalk or the verge): crowns that overhang it and shade it."""
+    trunks: list[Cylinder] = []
+    crowns: list[Canopy] = []
+    for sign, side in ((-1.0, road.left), (1.0, road.right)):
+        if rng.random() >= 0.35:
+            continue
+        reach = side.sidewalk_width if side.sidewalk else 4.0
+        z = float(rng.uniform(-10.0, 5.0))
+        spacing = float(rng.uniform(6.0, 15.0))
+        while z < 80.0:
+            x = float(road.centre(z)) + sign * (0.5 * road.width + rng.uniform(0.5, max(reach, 0.8)))
+            base = float(road.ground(z)) + road.side_level(sign) - 0.2
+            radius = float(rng.uniform(1.5, 3.5))
+            top = base + 0.2 + radius + float(rng.uniform(1.5, 4.0))
+            green = (rng.uniform(0.04, 0.14), rng.uniform(0.1, 0.28), rng.uniform(0.02, 0.08))
+            bark = (rng.uniform(0.08, 0.18), rng.uniform(0.06, 0.12), rng.uniform(0.04, 0.08))
+            trunk = Cylinder(x, z, float(rng.uniform(0.12, 0.3)), base, top, SemanticClass.VEGETATION, bark)
+            trunks.append(trunk)
+            crowns.append(Canopy(x, top, z, radius, SemanticClass.VEGETATION, tuple(float(c) for c in green)))
+            z += spacing * float(rng.uniform(0.7, 1.3))
+    return trunks, crowns
 
 
 def sample_scene(
@@ -380,11 +449,13 @@ def sample_scene(
     road = _sample_road(rng)
     vehicles = _sample_vehicles(rng, road)
     roadside, poles = _sample_roadside(rng, road)
+    trunks, crowns = _sample_trees(rng, road)
     return Scene(
         camera=camera,
         road=road,
         boxes=vehicles + roadside,
-        cylinders=poles,
+        cylinders=poles + trunks,
         lighting=sample_lighting(rng, condition),
-        materials=_sample_materials(rng),
+        materials=sample_materials(rng),
+        canopies=crowns,
     )

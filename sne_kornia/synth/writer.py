@@ -26,7 +26,7 @@ from sne_kornia.kitti.ground_truth import encode_kitti_gt
 from sne_kornia.synth.frame import generate_frame
 from sne_kornia.synth.lighting import Conditions, condition_weights
 
-SYNTH_VERSION = "1.0"
+SYNTH_VERSION = "2.0"
 META_NAME = "meta.json"
 CATEGORY = "um"
 
