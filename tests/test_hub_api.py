@@ -64,6 +64,23 @@ def test_save_load_roundtrip(registry_root, fmt, tiny_unet, road_inputs):
     assert on_disk["weights"]["sha256"] == card.weights["sha256"]
 
 
+def test_load_with_model_kwargs_replaces_the_card_record(tiny_unet, road_inputs):
+    model = tiny_unet(setup="sne-rgbd").eval()
+    zoo.save_pretrained(model, "tiny")
+    options = {"rgb_normalization": "none", "depth_scale": 0.5, "sne": {"kernel": "sobel"}}
+    loaded = zoo.load("tiny", model_kwargs=options)
+    assert loaded.rgb_normalization == "none" and loaded.depth_scale == 0.5 and loaded.sne.kernel == "sobel"
+    assert loaded.card.input["rgb_normalization"] == "none" and loaded.card.sne == {"kernel": "sobel"}
+    torch.testing.assert_close(loaded.net.state_dict(), model.net.state_dict(), rtol=0, atol=0)
+    x = road_inputs()
+    assert not torch.equal(loaded(x), model(x))  # other normalisation and normals: another input
+    assert zoo.get_card("tiny").input["rgb_normalization"] == "imagenet"  # the stored card is unchanged
+    with pytest.raises(RegistryError, match="registry entry 'tiny'"):
+        zoo.load("tiny", model_kwargs={"base_width": 8})  # another network: the weights do not fit
+    with pytest.raises(ValueError, match="model_kwargs must be a dict"):
+        zoo.load("tiny", model_kwargs=[("base_width", 8)])
+
+
 def test_roots_env_xdg_and_argument(tmp_path, monkeypatch, tiny_unet):
     monkeypatch.delenv(ENV_VAR)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))

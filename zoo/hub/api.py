@@ -19,6 +19,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import os
 from collections.abc import Mapping
@@ -60,17 +61,37 @@ class ModelRegistry(WeightsStore):
         root: the registry folder; ``None`` gives :func:`zoo.hub.store.default_root` (read when the object is made).
     """
 
-    def load(self, name: str, *, device: str | torch.device | None = None, verify: bool = True) -> nn.Module:
+    def load(
+        self,
+        name: str,
+        *,
+        device: str | torch.device | None = None,
+        verify: bool = True,
+        model_kwargs: Mapping[str, Any] | None = None,
+    ) -> nn.Module:
         """The model of entry ``name``, rebuilt from its card, weights checked and loaded, in eval mode.
 
-        The card is attached as ``model.card``.
+        The card is attached as ``model.card`` (with ``model_kwargs`` applied, if given).
+
+        Args:
+            name: the entry.
+            device: where to put the model.
+            verify: check the weights' sha256 (the size and the tensor list are always checked).
+            model_kwargs: :func:`zoo.create_model` keywords that replace the card's record: network options, and
+                ``rgb_normalization``, ``depth_scale``, ``sne`` (the input pipeline); the weights must still fit.
 
         Raises:
             ModelNotFoundError: no such entry (close matches listed).
-            RegistryError: damaged weights, or a card that does not match them, or a backbone entry.
+            RegistryError: damaged weights, or a card that does not match them (or the network ``model_kwargs``
+                make), or a backbone entry.
+            ValueError: ``model_kwargs`` is not a dict.
         """
+        if model_kwargs is not None and not isinstance(model_kwargs, Mapping):
+            raise ValueError(f"model_kwargs must be a dict of zoo.create_model keywords, got {model_kwargs!r}")
         card, state, path = self.read(name, verify)
         check_kind(card, "model")
+        if model_kwargs:
+            card = _with_model_kwargs(card, model_kwargs)
         model = build_from_card(card)
         try:
             load_into(model.net, state, source=f"registry entry {card.name!r} ({path})")
@@ -152,7 +173,12 @@ def save_pretrained(
 
 
 def load(
-    name: str, *, root: str | os.PathLike | None = None, device: str | torch.device | None = None, verify: bool = True
+    name: str,
+    *,
+    root: str | os.PathLike | None = None,
+    device: str | torch.device | None = None,
+    verify: bool = True,
+    model_kwargs: Mapping[str, Any] | None = None,
 ) -> nn.Module:
     """The :class:`zoo.SegmentationModel` of registry entry ``name``, rebuilt from its card, in eval mode.
 
@@ -161,12 +187,14 @@ def load(
         root: the registry folder (default: :func:`zoo.hub.store.default_root`).
         device: where to put the model.
         verify: check the weights' sha256 (the size and the tensor list are always checked).
+        model_kwargs: options that replace the card's (see :meth:`ModelRegistry.load`), e.g.
+            ``{"rgb_normalization": "none"}``.
 
     Raises:
         ModelNotFoundError: no such entry (close matches listed).
         RegistryError: the entry is damaged, its card does not match its weights, or it is a backbone entry.
     """
-    return ModelRegistry(root).load(name, device=device, verify=verify)
+    return ModelRegistry(root).load(name, device=device, verify=verify, model_kwargs=model_kwargs)
 
 
 def list_pretrained(pattern: str = "*", *, root: str | os.PathLike | None = None, kind: str | None = None) -> list[str]:
@@ -279,6 +307,17 @@ def import_weights(
     )
     model, entry = model_entry(path, name, source, described, card=card)
     return registry.save(model, name, card=entry, overwrite=overwrite, format=format)
+
+
+def _with_model_kwargs(card: ModelCard, model_kwargs: Mapping[str, Any]) -> ModelCard:
+    """``card`` with ``model_kwargs`` in place of what it records.
+
+    The card keeps the input pipeline and the SNE apart from the network's options: a keyword for those
+    replaces the card's record of them (left among the network options, the card's record would win)."""
+    extra = dict(model_kwargs)
+    inputs = {**card.input, **{k: extra.pop(k) for k in ("rgb_normalization", "depth_scale") if k in extra}}
+    sne = extra.pop("sne", card.sne)
+    return dataclasses.replace(card, model_kwargs={**card.model_kwargs, **extra}, input=inputs, sne=sne)
 
 
 # -- for the engine and the factory ----------------------------------------------------------------------------
