@@ -69,18 +69,7 @@ def register(subparsers) -> None:
         default=DEFAULT_MAX_EDGE,
         help="linear: longest triangle edge (px) that is interpolated",
     )
-    lidar.add_argument(
-        "--smooth",
-        type=float,
-        default=0.0,
-        metavar="SIGMA",
-        help="smooth the result for normals from noisy depth: edge-preserving smoothing of inverse depth "
-        "with this sigma in px (sne_kornia.depth.smooth_inverse_depth; 2 is a good start, see "
-        "docs/depth.md); 0 = off",
-    )
-    lidar.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    add_progress(lidar)
-    lidar.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
+    _add_output_options(lidar)
     lidar.set_defaults(func=run_lidar)
 
     disp = sub.add_parser(
@@ -110,7 +99,13 @@ def register(subparsers) -> None:
         default=_choices.DEPTH_U16_MAX_M,
         help="depth output: disparities giving a larger depth (m) are invalid",
     )
-    disp.add_argument(
+    _add_output_options(disp)
+    disp.set_defaults(func=run_disparity)
+
+
+def _add_output_options(p: argparse.ArgumentParser) -> None:
+    """The options both sources share: smoothing of the result, overwriting, progress."""
+    p.add_argument(
         "--smooth",
         type=float,
         default=0.0,
@@ -119,10 +114,9 @@ def register(subparsers) -> None:
         "with this sigma in px (sne_kornia.depth.smooth_inverse_depth; 2 is a good start, see "
         "docs/depth.md); 0 = off",
     )
-    disp.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    add_progress(disp)
-    disp.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
-    disp.set_defaults(func=run_disparity)
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_progress(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
 
 
 def _files(path: str, suffixes: tuple[str, ...], what: str) -> list[Path]:
