@@ -22,75 +22,26 @@ sys.path.insert(0, str(ROOT / "bench"))
 #: Extra (network, backbone) rows besides every network at its default backbone.
 EXTRA_BACKBONES = (("deeplabv3plus", "xception65"), ("gscnn", "resnet101"), ("dupsampling", "resnet101"))
 
-#: The papers' configurations: (network, label, create_model arguments, published count in millions or None,
-#: where the published figure is from / why there is none here).
-PAPER_CONFIGS = (
-    (
-        "mfnet",
-        "RGB + 1 thermal channel (setup rgbd), 9 classes",
-        {"setup": "rgbd", "num_classes": 9},
-        0.73,
-        "Ha et al., IROS 2017",
-    ),
-    (
-        "segnet",
-        "VGG-16-BN encoder, RGB, 11 classes (CamVid)",
-        {"setup": "rgb", "num_classes": 11},
-        29.5,
-        "Badrinarayanan et al., TPAMI 2017, its table of models",
-    ),
-    ("unet", "1 grey channel (setup depth), 2 classes (ISBI cells)", {"setup": "depth", "num_classes": 2}, None, ""),
-    (
-        "deeplabv3plus",
-        "aligned Xception-65, OS 16, RGB, 21 classes (VOC)",
-        {"setup": "rgb", "num_classes": 21, "backbone": "xception65"},
-        None,
-        "",
-    ),
-    (
-        "denseaspp",
-        "DenseNet-121, RGB, 19 classes (Cityscapes)",
-        {"setup": "rgb", "num_classes": 19, "backbone": "densenet121"},
-        None,
-        "",
-    ),
-    (
-        "gscnn",
-        "ResNet-101 (the paper's best uses WideResNet-38, not in timm), RGB, 19 classes",
-        {"setup": "rgb", "num_classes": 19, "backbone": "resnet101"},
-        None,
-        "",
-    ),
-    (
-        "dupsampling",
-        "ResNet-50, OS 16, RGB, 21 classes (VOC)",
-        {"setup": "rgb", "num_classes": 21, "backbone": "resnet50"},
-        None,
-        "",
-    ),
-    (
-        "dacnn",
-        "VGG-16 DeepLab layout, RGB + depth (setup rgbd), 40 classes (NYUv2)",
-        {"setup": "rgbd", "num_classes": 40},
-        None,
-        "",
-    ),
-    ("fusenet", "VGG-16-BN, RGB + depth, 37 classes (SUN RGB-D)", {"setup": "rgbd", "num_classes": 37}, None, ""),
-    (
-        "rtfnet",
-        "ResNet-152 (RTFNet-152), RGB + 1 thermal channel (setup rgbd), 9 classes",
-        {"setup": "rgbd", "num_classes": 9, "backbone": "resnet152"},
-        None,
-        "",
-    ),
-    (
-        "roadseg",
-        "ResNet-152 (SNE-RoadSeg), RGB + SNE normals, 2 classes (KITTI road)",
-        {"setup": "sne-rgbd", "num_classes": 2, "backbone": "resnet152"},
-        None,
-        "",
-    ),
-)
+#: The papers' configurations: network -> (setup, classes, backbone or None for the default, what they stand for).
+PAPER_CONFIGS = {
+    "mfnet": ("rgbd", 9, None, "RGB + 1 thermal channel (setup rgbd), 9 classes"),
+    "segnet": ("rgb", 11, None, "VGG-16-BN encoder, RGB, 11 classes (CamVid)"),
+    "unet": ("depth", 2, None, "1 grey channel (setup depth), 2 classes (ISBI cells)"),
+    "deeplabv3plus": ("rgb", 21, "xception65", "aligned Xception-65, OS 16, RGB, 21 classes (VOC)"),
+    "denseaspp": ("rgb", 19, "densenet121", "DenseNet-121, RGB, 19 classes (Cityscapes)"),
+    "gscnn": ("rgb", 19, "resnet101", "ResNet-101 (the paper's best: WideResNet-38, not in timm), RGB, 19 classes"),
+    "dupsampling": ("rgb", 21, "resnet50", "ResNet-50, OS 16, RGB, 21 classes (VOC)"),
+    "dacnn": ("rgbd", 40, None, "VGG-16 DeepLab layout, RGB + depth (setup rgbd), 40 classes (NYUv2)"),
+    "fusenet": ("rgbd", 37, None, "VGG-16-BN, RGB + depth, 37 classes (SUN RGB-D)"),
+    "rtfnet": ("rgbd", 9, "resnet152", "RTFNet-152, RGB + 1 thermal channel (setup rgbd), 9 classes"),
+    "roadseg": ("sne-rgbd", 2, "resnet152", "SNE-RoadSeg-152, RGB + SNE normals, 2 classes (KITTI road)"),
+}
+
+#: Published counts compared here (millions, where from); the other papers' figures were not taken for this table.
+PUBLISHED = {
+    "mfnet": (0.73, "Ha et al., IROS 2017"),
+    "segnet": (29.5, "Badrinarayanan et al., TPAMI 2017, its table of models"),
+}
 
 
 def count(name: str, **kwargs) -> int:
@@ -128,13 +79,14 @@ def paper_table() -> str:
         "| network | configuration | ours | published | ours / published |",
         "|---|---|---:|---:|---:|",
     ]
-    for name, label, kwargs, published, source in PAPER_CONFIGS:
-        n = count(name, **kwargs)
-        if published is None:
+    for name, (setup, classes, backbone, label) in PAPER_CONFIGS.items():
+        n = count(name, setup=setup, num_classes=classes, backbone=backbone)
+        if name not in PUBLISHED:
             lines.append(f"| {name} | {label} | {n:,} ({n / 1e6:.2f} M) | not taken from the paper here | |")
-        else:
-            ratio = n / 1e6 / published
-            lines.append(f"| {name} | {label} | {n:,} ({n / 1e6:.2f} M) | {published} M ({source}) | {ratio:.3f} |")
+            continue
+        published, source = PUBLISHED[name]
+        ratio = n / 1e6 / published
+        lines.append(f"| {name} | {label} | {n:,} ({n / 1e6:.2f} M) | {published} M ({source}) | {ratio:.3f} |")
     return "\n".join(lines)
 
 
