@@ -138,3 +138,14 @@ def test_every_long_command_takes_no_progress():
         if name not in _QUICK and "--no-progress" not in flags:
             missing.append(name)
     assert missing == []
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a machine without CUDA")
+def test_normals_device_cuda_without_cuda_is_one_line(tmp_path, capsys):
+    import numpy as np
+
+    np.save(tmp_path / "d.npy", np.full((8, 8), 5.0, np.float32))
+    argv = ["normals", str(tmp_path / "d.npy"), "-o", str(tmp_path / "out"), "--fx", "10", "--fy", "10"]
+    assert main([*argv, "--cx", "4", "--cy", "4", "--device", "cuda", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sne-kornia normals: error: --device 'cuda': CUDA is not available") and err.count("\n") == 1

@@ -14,6 +14,8 @@ import sys
 import warnings
 from typing import Any
 
+from sne_kornia.cli._args import add_progress, progress_on
+
 HELP = "KITTI road benchmark: MaxF/AP evaluation (perspective or BEV) and the BEV submission writer"
 _COLUMNS = (("MaxF", "maxf"), ("AP", "ap"), ("PRE", "precision"), ("REC", "recall"), ("FPR", "fpr"), ("FNR", "fnr"))
 
@@ -41,7 +43,7 @@ def register(subparsers) -> None:
     )
     ev.add_argument("-o", "--output", default=None, metavar="FILE", help="also write the metrics as JSON here")
     ev.add_argument("--json", action="store_true", help="print JSON (fractions in [0, 1]) instead of the table (%%)")
-    ev.add_argument("--no-progress", dest="progress", action="store_false")
+    add_progress(ev)
     ev.set_defaults(func=run_evaluate)
 
     sm = sub.add_parser(
@@ -54,7 +56,7 @@ def register(subparsers) -> None:
     sm.add_argument("--calib", required=True, metavar="DIR", help="the test split's calib/ folder")
     sm.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder of the BEV PNGs")
     sm.add_argument("--zip", default=None, metavar="FILE", help="also pack the PNGs into this zip (top level)")
-    sm.add_argument("--no-progress", dest="progress", action="store_false")
+    add_progress(sm)
     sm.set_defaults(func=run_submit)
 
 
@@ -84,7 +86,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             bev=args.bev,
             calib_dir=args.calib,
             interpolation=args.interpolation,
-            progress=args.progress,
+            progress=progress_on(args),
         )
     for w in caught:  # one plain line, not Python's "file:line: Category: ..." form
         if issubclass(w.category, KittiCoverageWarning):
@@ -104,7 +106,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
 def run_submit(args: argparse.Namespace) -> int:
     from sne_kornia.kitti.submission import write_submission
 
-    written = write_submission(args.pred, args.calib, args.output, zip_path=args.zip, progress=args.progress)
+    written = write_submission(args.pred, args.calib, args.output, zip_path=args.zip, progress=progress_on(args))
     counts: dict[str, int] = {}
     for p in written:
         key = p.stem.rsplit("_", 1)[0]
