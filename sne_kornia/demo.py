@@ -2,9 +2,10 @@
 
 1. Normals (:func:`run_normals_demo`): one analytic road scene with exact normals, every estimator of ours
    plus kornia's ``depth_to_normals`` for reference, an error table, and a picture sheet ``normals.png``.
-2. Freespace with and without SNE (:func:`run_training_demo`): a small generated road data set (no download),
-   RoadSeg-18 trained with RGBD and with SNE-RGBD under the same budget, the paper-style comparison table, a
-   radar plot and a picture sheet ``freespace.png`` of test frames.
+2. Freespace with and without SNE (:func:`run_training_demo`): the ``demo`` study profile: generated road scenes
+   (no download), RoadSeg-18 with RGBD and with SNE-RGBD paired over two seeds, tested in-distribution and under
+   a lighting shift; the tables with mean ± std and the paired deltas, ``comparison.md`` with its pictures, and a
+   sheet ``freespace.png`` of test frames.
 """
 
 from __future__ import annotations
@@ -23,17 +24,10 @@ from sne_kornia.normals import scenes
 from sne_kornia.normals.metrics import angular_error, normal_accuracy
 from sne_kornia.viz import normals_to_rgb, save_sheet
 
-__all__ = ["run_normals_demo", "run_training_demo", "format_table", "main"]
+__all__ = ["run_normals_demo", "run_training_demo", "format_study", "format_table", "main"]
 
 DEMO_SCENE = "road_cars_poles"
 DEMO_SIZE = (180, 600)
-# Small enough that two RoadSeg-18 runs fit the demo's 10-minute budget on a 2-core CPU.
-TRAIN_SIZE = (64, 224)
-TRAIN_FRAMES = 40
-TRAIN_EPOCHS = 16
-# Ten times the paper's 0.001: the demo trains from scratch (no ImageNet weights can be downloaded) for a few
-# dozen steps, where the paper fine-tunes pretrained encoders for many epochs.
-TRAIN_LR = 0.01
 
 
 def _estimators() -> dict[str, callable]:
@@ -117,72 +111,59 @@ def run_normals_demo(out_dir: PathLike, size: tuple[int, int] = DEMO_SIZE, seed:
 def run_training_demo(
     out_dir: PathLike,
     *,
-    frames: int = TRAIN_FRAMES,
-    size: tuple[int, int] = TRAIN_SIZE,
-    epochs: int = TRAIN_EPOCHS,
-    seed: int = 0,
+    profile=None,
+    jobs: int | None = None,
     progress: bool = True,
 ) -> dict:
-    """Generate a small synthetic road set, train RoadSeg-18 with RGBD and with SNE-RGBD under one budget.
+    """The ``demo`` study: RoadSeg-18 with RGBD and with SNE-RGBD on generated road scenes, paired over seeds.
 
-    Both runs see the same frames, size, epochs, seed and optimiser; only the second stream differs (depth vs
-    SNE normals computed inside the model). Writes the comparison table (``compare/table.md``), radar plot,
-    predictions of the test frames and a picture sheet ``freespace.png``.
+    Both setups of a seed see the same frames, data order and initial shared layers; only the second stream
+    differs (depth vs SNE normals computed inside the model). Each cell is scored on held-out day / sunset frames
+    (in-distribution) and on night / fog / rain frames (lighting shift). Writes ``comparison.md`` with the
+    tables and pictures, and a sheet ``freespace.png`` of test frames with the SNE normals.
 
     Args:
-        out_dir: the demo folder (``data/`` and ``compare/`` are created in it; an existing data set is reused).
-        frames: generated labelled frames (split 60/20/20 into train/val/test).
-        size: frame and network size ``(H, W)``.
-        epochs: training epochs of each run.
-        seed: data and training seed.
+        out_dir: the demo folder (``study/`` is created in it; finished cells are reused).
+        profile: the study (default: the ``demo`` profile of :mod:`sne_kornia.engine.comparison.profiles`).
+        jobs: cells trained at once (default: 2 on a machine with 2 or more cores).
 
     Returns:
-        ``{"rows": table rows, "table": Path, "sheet": Path, "radar": Path}``.
+        ``{"rows": aggregated rows, "records": cell records, "report": Path, "sheet": Path}``.
     """
-    from sne_kornia.data import KittiRoad
+    import os
+
     from sne_kornia.engine import model_from_checkpoint
-    from sne_kornia.engine.compare import compare
+    from sne_kornia.engine.comparison import aggregate, get_profile, run_study, study_datasets, write_report
+    from sne_kornia.engine.comparison.cells import prepare_data
     from sne_kornia.engine.predict import overlay_errors
-    from sne_kornia.engine.recipes import get_recipe
-    from sne_kornia.synth import generate_dataset
 
+    profile = profile or get_profile("demo")
     out = Path(out_dir)
-    data = out / "data"
-    if not data.exists():
-        generate_dataset(data, frames, size=size, seed=seed, progress=progress)
-    matrix = out / "compare"
-    rows = compare(
-        "synthetic",
-        ["roadseg"],
-        ["rgbd", "sne-rgbd"],
-        epochs=epochs,
-        out_dir=matrix,
-        seed=seed,
-        size=size,
-        batch_size=4,
-        data_root=str(data),
-        backbone="resnet18",
-        patience=0,
-        lr=TRAIN_LR,
-        progress=progress,
-    )
+    study = out / "study"
+    jobs = jobs or (2 if (os.cpu_count() or 1) >= 2 else 1)
+    records = run_study(profile, study, tables=("main",), jobs=jobs, progress=progress)
+    rows = aggregate(records)
+    report = write_report(profile, study, out / "comparison.md", tables=("main",))
 
-    # A picture of the test frames: the image, SNE normals, ground truth, and both predictions' errors.
-    test = get_recipe("synthetic").datasets(data)["test"] or KittiRoad(data)
+    # A picture of test frames of both conditions: the image, SNE normals, both seed-0 predictions' errors.
+    sets = study_datasets(profile, prepare_data(profile, study, progress=False))
+    seed, arch = min(profile.seeds), next(iter(profile.networks))
     models = {
-        setup: model_from_checkpoint(matrix / "runs" / f"roadseg-{setup}", "cpu")[0].eval()
-        for setup in ("rgbd", "sne-rgbd")
+        r["setup"]: model_from_checkpoint(Path(r["run_dir"]) / "best.pt", "cpu")[0].eval()
+        for r in records
+        if r["seed"] == seed and r["arch"] == arch
     }
+    sne_model = next(m for s, m in models.items() if s.startswith("sne"))
     panels = []
     with torch.inference_mode():
-        for i in range(min(2, len(test))):
-            s = test[i]
+        for cond in ("test", "shift"):
+            s = sets[cond][0]
             batch = {k: s[k][None] for k in ("rgb", "depth", "camera_matrix")}
             rgb = (s["rgb"].permute(1, 2, 0).numpy() * 255).astype("uint8")
             label = s["label"].numpy()
-            normals = models["sne-rgbd"].sne(batch["depth"], batch["camera_matrix"])
+            normals = sne_model.sne(batch["depth"], batch["camera_matrix"])
             panels += [
-                (f"{s['name']}: image", rgb),
+                (f"{cond} {s['name']}: image", rgb),
                 ("SNE normals (computed inside the model)", normals_to_rgb(normals)),
             ]
             for setup, model in models.items():
@@ -190,19 +171,29 @@ def run_training_demo(
                 panels.append(
                     (f"RoadSeg-18 {setup.upper()}: TP green, FN red, FP blue", overlay_errors(rgb, pred, label))
                 )
-            depth = torch.where(s["depth"] > 0, s["depth"], torch.full_like(s["depth"], float("nan")))[0]
-            panels.append(("depth (m)", depth, {"cmap": "turbo_r", "label": "depth (m)"}))
     sheet = out / "freespace.png"
-    save_sheet(sheet, panels, ncols=5, panel_width=4.0)
-    return {"rows": rows, "table": matrix / "table.md", "sheet": sheet, "radar": matrix / "radar_roadseg.png"}
+    save_sheet(sheet, panels, ncols=2 + len(models), panel_width=4.0)
+    return {"rows": rows, "records": records, "report": report, "sheet": sheet}
+
+
+def format_study(rows: list[dict]) -> str:
+    """The with/without rows of the demo study under both test conditions (scores in %, mean ± std over seeds)."""
+    from sne_kornia.engine.comparison.report import format_rows
+
+    parts = []
+    for cond, title in (
+        ("test", "in-distribution test (day, sunset)"),
+        ("shift", "lighting-shift test (night, fog, rain)"),
+    ):
+        parts.append(f"{title}:\n\n" + format_rows(rows, cond))
+    return "\n".join(parts)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sne_kornia.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="outputs/demo", help="output folder")
     parser.add_argument("--size", type=hxw_type(example="180x600"), default=DEMO_SIZE, help="HxW of the analytic scene")
-    parser.add_argument("--epochs", type=int, default=TRAIN_EPOCHS, help="epochs of each training run")
-    parser.add_argument("--frames", type=int, default=TRAIN_FRAMES, help="generated frames for training")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--normals-only", action="store_true", help="skip the training part")
     args = parser.parse_args(argv)
     H, W = args.size
@@ -219,17 +210,17 @@ def main(argv: list[str] | None = None) -> int:
 
     t1 = time.perf_counter()
     print(
-        f"\nFreespace: RoadSeg-18 with RGBD vs SNE-RGBD on {args.frames} generated road frames at "
-        f"{TRAIN_SIZE[0]}x{TRAIN_SIZE[1]}, {args.epochs} epochs each (same data, seed and optimiser)..."
+        "\nFreespace: RoadSeg-18 with RGBD vs SNE-RGBD on generated road scenes (the 'demo' profile of "
+        "`sne-kornia compare`), paired over two seeds; tested on day/sunset and on night/fog/rain frames..."
     )
-    train = run_training_demo(args.out, frames=args.frames, epochs=args.epochs)
-    from sne_kornia.engine.compare import format_table as comparison_table
-
-    print("\n" + comparison_table(train["rows"]))
-    print(f"Pictures: {train['sheet']} (test frames: image, SNE normals, errors of both models, depth)")
-    print(f"          {train['radar']} (the five metrics with and without SNE)")
-    print(f"Table:    {train['table']} (and table.csv); runs and checkpoints under {Path(args.out) / 'compare'}")
-    print(f"({time.perf_counter() - t1:.0f} s; a tiny budget: see docs/comparison.md for the full matrix)")
+    train = run_training_demo(args.out, progress=not args.no_progress)
+    print("\n" + format_study(train["rows"]))
+    print(f"Report:   {train['report']} (tables, TP/FN/FP sheets, radar plots, the delta chart)")
+    print(f"Pictures: {train['sheet']} (test frames: image, SNE normals, errors of both models)")
+    print(
+        f"({time.perf_counter() - t1:.0f} s; a small budget: `sne-kornia compare --profile cpu` runs every network, "
+        "see docs/comparison.md)"
+    )
     return 0
 
 

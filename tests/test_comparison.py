@@ -54,7 +54,7 @@ def test_profiles_plan_every_cell_of_the_paper_matrix():
     assert len(main) == (6 * 3 + 5 * 2) * len(cpu.seeds) and len(cpu.seeds) >= 3
     assert {c.arch for c in main} == set(cpu.networks) and len(cpu.networks) == 11
     assert any(c.table == "ablation" for c in cells)
-    assert set(PROFILES) == {"cpu", "paper"}
+    assert set(PROFILES) == {"cpu", "paper", "demo"}
     with pytest.raises(ValueError, match="unknown comparison profile 'gpu'"):
         get_profile("gpu")
     # a with-SNE cell starts from its partner's initial shared layers

@@ -3,7 +3,6 @@ from __future__ import annotations
 import pytest
 
 from sne_kornia import demo, io
-from sne_kornia.engine import evaluate
 
 
 def test_normals_demo_writes_sheet_and_scores(tmp_path):
@@ -31,21 +30,40 @@ def test_demo_main(tmp_path, capsys):
     assert "| sne (fd 3) |" in out and (tmp_path / "o" / "normals.png").is_file()
 
 
-def test_training_demo_compares_rgbd_and_sne_rgbd(tmp_path):
-    report = demo.run_training_demo(tmp_path / "t", frames=10, size=(64, 96), epochs=1, progress=False)
+def test_training_demo_pairs_rgbd_and_sne_rgbd_over_seeds(tmp_path):
+    from dataclasses import replace
+
+    from sne_kornia.engine.comparison import DataSpec, NetworkSpec, get_profile
+
+    # the demo's study at a test's size: a tiny U-Net in its two fusion setups instead of RoadSeg-18
+    small = replace(
+        get_profile("demo"),
+        data=DataSpec(size=(32, 96), frames=10, shift_frames=2),
+        train={**get_profile("demo").train, "max_steps": 2, "batch_size": 2},
+        networks={"unet": (NetworkSpec(model_kwargs={"base_width": 4}), ("rgbd", "sne-rgbd"))},
+    )
+    report = demo.run_training_demo(tmp_path / "t", profile=small, jobs=1, progress=False)
     rows = {r["setup"]: r for r in report["rows"]}
-    assert set(rows) == {"rgbd", "sne-rgbd"} and "delta_fscore" in rows["sne-rgbd"]
-    assert rows["sne-rgbd"]["delta_fscore"] == rows["sne-rgbd"]["fscore"] - rows["rgbd"]["fscore"]
-    for setup, r in rows.items():
-        # the table's scores are those of the run's best checkpoint on the generated test frames (10 -> 2)
-        assert r["split"] == "test", setup
-        again = evaluate(
-            report["table"].parent / "runs" / f"roadseg-{setup}", split="test", device="cpu", progress=False
-        )
-        assert again["frames"] == 2 and again["epoch"] == r["best_epoch"], setup
-        for m in ("accuracy", "precision", "recall", "fscore", "iou"):
-            assert again[m] == pytest.approx(r[m], abs=1e-12), (setup, m)
-    assert report["table"].is_file() and "sne-rgbd" in report["table"].read_text()
-    assert report["radar"].is_file() and report["sheet"].is_file()
+    assert set(rows) == {"rgbd", "sne-rgbd"} and rows["sne-rgbd"]["paired_seeds"] == [0, 1]
+    by = {(r["setup"], r["seed"]): r for r in report["records"]}
+    for cond in ("test", "shift"):
+        deltas = [by[("sne-rgbd", s)][cond]["fscore"] - by[("rgbd", s)][cond]["fscore"] for s in (0, 1)]
+        assert rows["sne-rgbd"][f"{cond}_delta_fscore_mean"] == pytest.approx(sum(deltas) / 2)
+    # the study's scores are those of the cell's best checkpoint on its test frames (10 -> 2)
+    from sne_kornia.engine import model_from_checkpoint
+    from sne_kornia.engine.comparison import prepare_data, study_datasets
+    from sne_kornia.engine.distributed import init_distributed
+    from sne_kornia.engine.evaluate import evaluate_model
+    from sne_kornia.engine.loaders import make_eval_loader
+
+    sets = study_datasets(small, prepare_data(small, tmp_path / "t" / "study", progress=False))
+    for (setup, seed), r in by.items():
+        model = model_from_checkpoint(f"{r['run_dir']}/best.pt")[0]
+        again = evaluate_model(model, make_eval_loader(sets["test"], 2, init_distributed("cpu"), 0), "cpu")
+        assert again["frames"] == r["test"]["frames"] == 2, (setup, seed)
+        assert again["fscore"] == pytest.approx(r["test"]["fscore"], abs=1e-12), (setup, seed)
+    text = demo.format_study(report["rows"])
+    assert "lighting-shift test" in text and "| unet | sne-rgbd | 2 |" in text
+    assert report["report"].is_file() and "sheet_unet.png" in report["report"].read_text()
     sheet = io.read_rgb(report["sheet"])
     assert sheet.shape[0] > 100 and sheet.std() > 0.05

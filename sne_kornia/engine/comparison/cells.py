@@ -79,7 +79,7 @@ def cell_config(profile: Profile, cell: Cell):
         size=profile.data.size,
         seed=cell.seed,
         init_shared_from=COUNTERPART.get(cell.setup),
-        **profile.train,
+        **{**profile.train, **(profile.ablation_train if cell.table == "ablation" else {})},
     )
     return cfg.resolve()
 

@@ -86,6 +86,7 @@ class Profile:
         seeds: seeds of every main cell (paired: a with-SNE cell and its partner share the seed).
         ablation: RoadSeg ablation cells (the paper's Table 3): ``dict(setup=, backbone=, decoder=)`` each.
         ablation_seeds: seeds of every ablation cell.
+        ablation_train: ``train`` fields that differ for the ablation cells (e.g. a smaller step budget).
         budget_note: the stated budget of the study (shown in the report).
     """
 
@@ -97,6 +98,7 @@ class Profile:
     seeds: tuple[int, ...]
     ablation: tuple[dict[str, Any], ...] = ()
     ablation_seeds: tuple[int, ...] = (0,)
+    ablation_train: dict[str, Any] = field(default_factory=dict)
     budget_note: str = ""
 
 
@@ -130,7 +132,7 @@ def _cpu_profile() -> Profile:
             "unet": (NetworkSpec(model_kwargs={"base_width": 16}), single),
             "segnet": (NetworkSpec(model_kwargs={"width": 0.25}), single),
             "denseaspp": (NetworkSpec("densenet_tiny"), single),
-            "gscnn": (NetworkSpec("resnet18", {"aspp_channels": 64}), single),
+            "gscnn": (NetworkSpec("resnet18", {"aspp_channels": 64, "output_stride": 16}), single),
             "dupsampling": (NetworkSpec("resnet18", {"decoder_channels": 64}), single),
             "fusenet": (NetworkSpec(model_kwargs={"width": 0.25}), fusion),
             "rtfnet": (NetworkSpec("resnet18"), fusion),
@@ -139,12 +141,15 @@ def _cpu_profile() -> Profile:
             "roadseg": (NetworkSpec("resnet18"), fusion),
         },
         seeds=(0, 1, 2),
-        # One encoder vs concatenated vs two encoders, x no / sparse / dense skips, at ResNet-18; and the depth of
-        # the encoders (18, 34, 50) in SNE-RGBD with dense skips.
-        ablation=_ablation((18,), ("none", "sparse", "dense"), ("rgbd-c", "sne-rgbd-c", "rgbd", "sne-rgbd"))
-        + _ablation((34, 50), ("dense",), ("sne-rgbd",)),
+        # One encoder of concatenated inputs vs two encoders, x no / dense skips, at ResNet-18; sparse skips and
+        # ResNet-34 in SNE-RGBD (ResNet-50 and deeper, and the single-modal rows, are in the paper profile).
+        ablation=_ablation((18,), ("none", "dense"), ("rgbd-c", "sne-rgbd-c", "rgbd", "sne-rgbd"))
+        + _ablation((18,), ("sparse",), ("sne-rgbd",))
+        + _ablation((34,), ("dense",), ("sne-rgbd",)),
+        ablation_train={"max_steps": 150},
         ablation_seeds=(0,),
-        budget_note="300 optimiser steps of batch 8 per cell (2,400 images), validation after each epoch",
+        budget_note="300 optimiser steps of batch 8 per main cell (2,400 images), 150 per ablation cell; "
+        "validation after each epoch",
     )
 
 
@@ -190,11 +195,35 @@ def _paper_profile() -> Profile:
     )
 
 
-PROFILES = {"cpu": _cpu_profile, "paper": _paper_profile}
+def _demo_profile() -> Profile:
+    return Profile(
+        name="demo",
+        description="make demo: RoadSeg-18 with RGBD and SNE-RGBD, two seeds, in a few minutes of a 2-core CPU",
+        data=DataSpec(size=(48, 160), frames=60, shift_frames=12),
+        train={
+            "optimizer": "adamw",
+            "lr": 3e-3,
+            "weight_decay": 1e-4,
+            "schedule": "cosine",
+            "warmup_steps": 10,
+            "max_steps": 100,
+            "batch_size": 8,
+            "eval_batch_size": 8,
+            "patience": 0,
+            "augment": True,
+            "amp": "off",
+        },
+        networks={"roadseg": (NetworkSpec("resnet18"), FUSION)},
+        seeds=(0, 1),
+        budget_note="100 optimiser steps of batch 8 per cell (800 images)",
+    )
+
+
+PROFILES = {"cpu": _cpu_profile, "paper": _paper_profile, "demo": _demo_profile}
 
 
 def get_profile(name: str) -> Profile:
-    """The profile called ``name`` (``cpu`` or ``paper``)."""
+    """The profile called ``name`` (``cpu``, ``paper``, or ``demo``: the small study of ``make demo``)."""
     if name not in PROFILES:
         raise ValueError(f"unknown comparison profile {name!r}; known: {', '.join(PROFILES)}")
     return PROFILES[name]()
