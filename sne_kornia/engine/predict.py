@@ -296,7 +296,7 @@ def predict_dataset(
         if progress and not bar and (frames >= next_line or frames == total):
             rate = frames / max(time.perf_counter() - start, 1e-9)
             print(f"predict: {frames}/{total} frames ({rate:.2f} frames/s)", file=sys.stderr, flush=True)
-            next_line = frames + max(1, total // 10)
+            next_line = frames + max(1, -(-total // 10))  # about ten lines in all
     seconds = time.perf_counter() - start
     return {
         "frames": frames,
