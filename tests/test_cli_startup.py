@@ -149,3 +149,17 @@ def test_normals_device_cuda_without_cuda_is_one_line(tmp_path, capsys):
     assert main([*argv, "--cx", "4", "--cy", "4", "--device", "cuda", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("sne-kornia normals: error: --device 'cuda': CUDA is not available") and err.count("\n") == 1
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="sne_kornia/__init__.py imports the normals estimator (torch) eagerly; once it is lazy (PEP 562), "
+    "`sne-kornia --help` imports no torch and this marker goes",
+)
+def test_help_through_the_console_script_imports_no_torch():
+    out = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "sne_kornia.cli", "--help"], capture_output=True, text=True
+    )
+    assert out.returncode == 0
+    imported = {line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines() if "|" in line}
+    assert "torch" not in imported
