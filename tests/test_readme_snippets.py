@@ -68,9 +68,13 @@ def test_python_block_runs(doc, line, code, why, session_dir, monkeypatch, one_t
     monkeypatch.chdir(session_dir)
     monkeypatch.setenv(ENV_VAR, str(session_dir / f"registry-{line}"))
     monkeypatch.setenv("XDG_CACHE_HOME", str(session_dir / "cache"))
-    # a block that registers a network must not leave it to the other tests
-    monkeypatch.setattr(arch, "_MODELS", dict(arch._MODELS))
-    exec(compile(code, f"{doc}:{line}", "exec"), {"__name__": "__readme__"})
+    before = set(arch._MODELS)
+    try:
+        exec(compile(code, f"{doc}:{line}", "exec"), {"__name__": "__readme__"})
+    finally:
+        # a network the block registers is not left to the other tests (the zoo's own, imported on first use, stay)
+        for name in set(arch._MODELS) - before - set(arch._BUILTIN_MODULES):
+            del arch._MODELS[name]
 
 
 def commands(code: str) -> list[list[str]]:
