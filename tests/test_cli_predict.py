@@ -129,3 +129,16 @@ def test_bad_inputs_are_one_line_with_the_value(frames, entry, tmp_path, capsys,
     assert main(one_frame(frames, tmp_path / "o5", "--weights", "no-size")) == 2
     assert "--size HxW" in capsys.readouterr().err
     assert main(one_frame(frames, tmp_path / "o5", "--weights", "no-size", "--size", "32x48")) == 0
+
+
+def test_non_finite_registry_weights_are_refused(frames, tmp_path, capsys, tiny_unet):
+    import torch
+
+    model = tiny_unet("sne-rgbd")
+    with torch.no_grad():
+        next(model.net.parameters())[0].fill_(float("nan"))
+    zoo.save_pretrained(model, "nan-net", card={"input": {"size": [H, W]}})
+    assert main(one_frame(frames, tmp_path / "o", "--weights", "nan-net")) == 2
+    err = capsys.readouterr().err
+    assert "non-finite weights" in err and "nan-net" in err and err.count("\n") == 1
+    assert not (tmp_path / "o" / "prob").exists()

@@ -153,27 +153,10 @@ def _nothing_there(name: str, registry: Any) -> str:
 
 
 def _registry_model(registry: Any, name: str, device: torch.device | str, model_kwargs: Mapping[str, Any] | None):
-    from zoo._weights import WeightsError, load_into
-    from zoo.hub.checks import check_kind
-    from zoo.hub.errors import RegistryError
-    from zoo.hub.rebuild import build_from_card
-
-    card, state, path = registry.read(name, True)
-    check_kind(card, "model")
-    check_finite_state(state, path)  # a NaN network gives all-road or no-road maps, not an error
-    if model_kwargs:
-        # The card keeps the input pipeline and the SNE apart from the network's options: a keyword for those
-        # replaces the card's record (build_from_card would let the record win).
-        extra = dict(model_kwargs)
-        inputs = {**card.input, **{k: extra.pop(k) for k in ("rgb_normalization", "depth_scale") if k in extra}}
-        sne = extra.pop("sne", card.sne)
-        card = dataclasses.replace(card, model_kwargs={**card.model_kwargs, **extra}, input=inputs, sne=sne)
-    model = build_from_card(card)
-    try:
-        load_into(model.net, state, source=f"registry entry {card.name!r} ({path})")
-    except WeightsError as exc:
-        raise RegistryError(str(exc)) from exc
-    model.card = card
+    model = registry.load(name, model_kwargs=model_kwargs)
+    card = model.card
+    # A NaN network gives all-road or no-road maps, not an error: refuse it as a checkpoint is refused.
+    check_finite_state(model.net.state_dict(), registry.root / card.name / card.weights.get("file", ""))
     config = card.training.get("config")
     cfg = TrainConfig.from_dict(config) if isinstance(config, Mapping) else None
     size = card.input.get("size")
