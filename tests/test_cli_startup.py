@@ -163,3 +163,16 @@ def test_help_through_the_console_script_imports_no_torch():
     assert out.returncode == 0
     imported = {line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines() if "|" in line}
     assert "torch" not in imported
+
+
+@pytest.mark.parametrize("command", ["predict", "evaluate"])
+def test_help_shows_every_default_in_words(command):
+    """Every optional argument's help says its default, and none says "None"."""
+    parser = dict(_leaves(build_parser()))[command]
+    text = parser.format_help()
+    assert "(default: None)" not in text
+    formatter = parser._get_formatter()
+    for action in parser._actions:
+        if isinstance(action, argparse._HelpAction) or action.required:
+            continue
+        assert "default" in (formatter._get_help_string(action) or "").lower(), action.dest

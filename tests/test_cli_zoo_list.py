@@ -92,11 +92,18 @@ def test_every_zoo_action_shows_every_default():
     assert "(default: *)" in actions["list"].format_help()
 
 
+def _top_imports(module: str) -> set[str]:
+    tree = ast.parse((REPO / Path(*module.split("."))).with_suffix(".py").read_text())
+    top = {a.name for n in tree.body if isinstance(n, ast.Import) for a in n.names}
+    return top | {n.module for n in tree.body if isinstance(n, ast.ImportFrom) and n.module and n.level == 0}
+
+
 def test_the_parser_module_imports_only_the_standard_library():
-    tree = ast.parse((REPO / "sne_kornia" / "cli" / "zoo.py").read_text())
-    top = {a.name.split(".")[0] for n in tree.body if isinstance(n, ast.Import) for a in n.names}
-    top |= {n.module.split(".")[0] for n in tree.body if isinstance(n, ast.ImportFrom) and n.module and n.level == 0}
-    assert top <= set(sys.stdlib_module_names) | {"__future__"}, top
+    """zoo.py, and the CLI's shared argument helpers it uses, import only the standard library at the top."""
+    stdlib = set(sys.stdlib_module_names) | {"__future__"}
+    top = _top_imports("sne_kornia.cli.zoo")
+    assert {m.split(".")[0] for m in top - {"sne_kornia.cli._args"}} <= stdlib, top
+    assert {m.split(".")[0] for m in _top_imports("sne_kornia.cli._args")} <= stdlib
 
 
 _LIST_AND_REPORT = (

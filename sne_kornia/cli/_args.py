@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import Any
 
 __all__ = [
+    "DefaultsHelp",
     "add_device",
     "add_model_kwargs",
     "add_model_source",
@@ -19,6 +20,17 @@ __all__ = [
     "json_object",
     "progress_on",
 ]
+
+
+class DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's "(default: X)" after every option's help, unless the help already says what the default is
+    (a ``None`` default is best said in words: "default: the run's") or the option is required."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.required or "default" in text.lower():
+            return text
+        return super()._get_help_string(action)
 
 
 def hxw(text: str, *, what: str = "size", example: str = "375x1242", minimum: int = 1) -> tuple[int, int]:
@@ -100,9 +112,11 @@ def add_model_source(p: argparse.ArgumentParser) -> None:
     model.add_argument(
         "--checkpoint",
         metavar="CKPT",
-        help="best.pt / last.pt, a run folder, or a registry name (a path that exists wins)",
+        help="best.pt / last.pt, a run folder, or a registry name (a path that exists wins; default: none)",
     )
-    model.add_argument("--weights", metavar="NAME", help="a model of the local registry (sne-kornia zoo list)")
+    model.add_argument(
+        "--weights", metavar="NAME", help="a model of the local registry (sne-kornia zoo list; default: none)"
+    )
 
 
 def add_model_kwargs(p: argparse.ArgumentParser) -> None:
@@ -113,7 +127,7 @@ def add_model_kwargs(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="JSON",
         help="zoo.create_model keywords merged over the checkpoint's or card's, e.g. '{\"head\": \"official\"}' "
-        "(the weights must fit the network they describe)",
+        "(the weights must fit the network they describe; default: none)",
     )
 
 

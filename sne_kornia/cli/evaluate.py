@@ -9,7 +9,15 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sne_kornia.cli._args import add_device, add_model_kwargs, add_model_source, add_progress, check_device, progress_on
+from sne_kornia.cli._args import (
+    DefaultsHelp,
+    add_device,
+    add_model_kwargs,
+    add_model_source,
+    add_progress,
+    check_device,
+    progress_on,
+)
 
 HELP = "score a checkpoint or registry model (Acc, Pre, Rec, F-score, IoU) on a recipe's val or test split"
 
@@ -19,7 +27,7 @@ def register(subparsers) -> None:
         "evaluate",
         help=HELP,
         description=HELP + ". The line printed is in percent; --json and -o hold fractions in [0, 1].",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelp,
     )
     add_model_source(p)
     add_model_kwargs(p)
@@ -34,7 +42,13 @@ def register(subparsers) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="default: the run's evaluation batch size, else 1")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     add_device(p)
-    p.add_argument("-o", "--output", default=None, metavar="FILE", help="also write the metrics as JSON here")
+    p.add_argument(
+        "-o",
+        "--output",
+        default=None,
+        metavar="FILE",
+        help="also write the metrics as JSON here (default: not written)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON (fractions) instead of a line (percent)")
     add_progress(p)
     p.set_defaults(func=run)

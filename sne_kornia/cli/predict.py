@@ -11,7 +11,15 @@ from __future__ import annotations
 
 import argparse
 
-from sne_kornia.cli._args import add_device, add_model_kwargs, add_model_source, add_progress, check_device, hxw_type
+from sne_kornia.cli._args import (
+    DefaultsHelp,
+    add_device,
+    add_model_kwargs,
+    add_model_source,
+    add_progress,
+    check_device,
+    hxw_type,
+)
 
 HELP = "write freespace probability maps, labels, overlays and normals for frames or a data folder"
 
@@ -24,25 +32,28 @@ def register(subparsers) -> None:
         "(each a file, or a folder of files named alike). Overlays: with ground truth, true positives green, "
         "false negatives red, false positives blue; without, the predicted freespace green. Prints frames/s "
         "at the end (reading, network and writing; not loading the model).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelp,
     )
     p.add_argument(
         "input_root",
         nargs="?",
         default=None,
         metavar="INPUT_ROOT",
-        help="data folder: KITTI data_road (or data_road/testing), SYNTHIA-SF, or R2D (or give --rgb/--depth/--calib)",
+        help="data folder: KITTI data_road (or data_road/testing), SYNTHIA-SF, or R2D "
+        "(default: none; frames as files instead)",
     )
     frames = p.add_argument_group("frames given as files (instead of INPUT_ROOT)")
-    frames.add_argument("--rgb", metavar="FILE|DIR", help="colour image (PNG, JPEG) or a folder of them")
+    frames.add_argument("--rgb", metavar="FILE|DIR", help="colour image (PNG, JPEG) or a folder (default: none)")
     frames.add_argument(
-        "--depth", metavar="FILE|DIR", help="depth map (16-bit PNG in mm, 0 = none; .npy in m) or a folder of them"
+        "--depth",
+        metavar="FILE|DIR",
+        help="depth map (16-bit PNG in mm, 0 = none; .npy in m), or a folder (default: none)",
     )
     frames.add_argument(
         "--calib",
         metavar="FILE|DIR",
         help="camera file for every frame, or a folder of them named like the images: 3x3 matrix "
-        "(text or .npy) or a KITTI calib file (P2)",
+        "(text or .npy) or a KITTI calib file (P2) (default: none)",
     )
     frames.add_argument("--camera", type=int, default=2, help="KITTI camera index read from calib files")
     add_model_source(p)
@@ -63,9 +74,11 @@ def register(subparsers) -> None:
         help="layout of INPUT_ROOT (default: from the run's recipe)",
     )
     p.add_argument(
-        "--split", default=None, help="split under INPUT_ROOT (KITTI: testing|training; R2D: train|val|test)"
+        "--split",
+        default=None,
+        help="split under INPUT_ROOT (KITTI: testing|training, default testing if present; R2D: default test)",
     )
-    p.add_argument("--batch-size", type=int, default=1)
+    p.add_argument("--batch-size", type=int, default=1, help="frames per forward pass")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     add_device(p)
     p.add_argument("--no-normals", dest="normals", action="store_false", help="skip the normal images")

@@ -18,18 +18,10 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from sne_kornia.cli._args import DefaultsHelp
+
 HELP = "the zoo's networks and the local model registry: list, show, import, verify, remove"
 _ROOT_HELP = "registry folder (default: $SNE_KORNIA_REGISTRY, else ~/.cache/sne-kornia/models)"
-
-
-class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
-    """argparse's "(default: X)" after every option's help, unless the help already says what the default is."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
-        if action.required or "default" in text.lower():
-            return text
-        return super()._get_help_string(action)
 
 
 def _guarded(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -64,7 +56,7 @@ def register(subparsers) -> None:
     sub.required = True
 
     def action(name: str, help_text: str, func: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
-        q = sub.add_parser(name, help=help_text, description=help_text + ".", formatter_class=_DefaultsHelp)
+        q = sub.add_parser(name, help=help_text, description=help_text + ".", formatter_class=DefaultsHelp)
         q.add_argument("--root", default=None, metavar="DIR", help=_ROOT_HELP)
         q.set_defaults(func=_guarded(func))
         return q
