@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from sne_kornia.normals._device import scale_inverse_depth, valid_depth
 from sne_kornia.normals._flat import (
     NO_BUFFERS,
     PAIRS,
@@ -33,23 +34,12 @@ _FINISH_FLAGS = "degenerate small flip zero_ny ahead dropped axis"
 
 
 def inverse_depth(depth: Tensor, input_type: str, mask: Tensor | None) -> tuple[Tensor, Tensor]:
-    """Inverse depth scaled to a mean of 1 over the valid pixels (0 elsewhere), and the validity map."""
-    if input_type == "depth":
-        # Below the smallest normal number 1/Z overflows: such a depth is unusable, not "infinitely near".
-        valid = (depth >= torch.finfo(depth.dtype).tiny) & (depth < float("inf"))
-    else:
-        valid = (depth > 0) & (depth < float("inf"))  # NaN fails both
+    """Inverse depth scaled into ``[2^-40, 1]`` (:func:`sne_kornia.normals._device.scale_inverse_depth`), and the
+    validity map."""
+    valid = valid_depth(depth, input_type)
     if mask is not None:
         valid = valid & mask
-    if input_type == "depth":
-        inv = torch.where(valid, torch.where(valid, depth, 1.0).reciprocal(), 0.0)
-    else:
-        inv = torch.where(valid, depth, 0.0)
-    # Per-image scale to O(1): normals are invariant to it, and it keeps float32 far from under/overflow.
-    count = valid.sum(dim=(-2, -1), keepdim=True).clamp_min(1)
-    mean = inv.sum(dim=(-2, -1), keepdim=True) / count
-    mean = torch.where(mean > 0, mean, torch.ones_like(mean))
-    return inv / mean, valid
+    return scale_inverse_depth(depth, valid, input_type, (-2, -1), 1.0), valid
 
 
 def normals_from_inverse_depth(
@@ -66,13 +56,6 @@ def normals_from_inverse_depth(
     depth_graph = plain or (torch.is_grad_enabled() and inv.requires_grad)
     g_u, g_v = flat_gradient(img, kernel, kernel_size, inplace=not depth_graph)
     inside = F.pad(window_all(valid, pad), (pad, pad)).reshape(b, img.length)
-    # The camera matrix too: normals depend on it, and a caller may want its gradient.
-    graph = depth_graph or (torch.is_grad_enabled() and k.requires_grad)
-    if method == "tangent" and not graph:
-        n = _output(b, h, w, pad, inv)
-        _tangent_chunked(img, g_u, g_v, k, inside, orientation, n)
-        return n, _mask(inside, img)
-
     fx, fy = k[:, 0, 0].view(-1, 1), k[:, 1, 1].view(-1, 1)
     u = torch.arange(w, device=inv.device, dtype=inv.dtype).view(1, 1, -1) - k[:, 0, 2].view(-1, 1, 1)
     v = torch.arange(pad, h - pad, device=inv.device, dtype=inv.dtype).view(1, -1, 1) - k[:, 1, 2].view(-1, 1, 1)
@@ -194,38 +177,6 @@ def _orient_and_normalise(
     # z before x and y: the order the autograd graph (and the rounding of its sums) has always had.
     z_out = masked_fill(torch.mul(z, factor, out=out_z), on_axis, axis, buf)
     return torch.mul(n_x, xy, out=out_x), torch.mul(n_y, xy, out=out_y), z_out
-
-
-@torch.no_grad()
-def _tangent_chunked(
-    img: Flat, g_u: Tensor, g_v: Tensor, k: Tensor, inside: Tensor, orientation: str, n: Tensor
-) -> None:
-    """The ``"tangent"`` normals written into the body rows of ``n`` ``(B, 3, H, W)``, in row chunks.
-
-    ``z = (D_c - g_u (u - c_x)) - g_v (v - c_y)`` here, without the full-size ``w`` of the other paths, whose
-    ``D_c - (g_u (u - c_x) + g_v (v - c_y))`` rounds differently (last bit); each path keeps its own numbers.
-    """
-    b, w, pad = img.b, img.w, img.pad
-    d_c = img.at(0)
-    fx, fy = k[:, 0, 0].view(-1, 1), k[:, 1, 1].view(-1, 1)
-    u = torch.arange(w, device=d_c.device, dtype=d_c.dtype).view(1, 1, -1) - k[:, 0, 2].view(-1, 1, 1)
-    work = Buffers.for_chunks(d_c, img.length, f"{_FINISH_BUFFERS} gu_u gv_v q", bools=_FINISH_FLAGS, unit=w)
-    for lo, hi, buf in work.chunks():
-        r0, r1 = lo // w, hi // w
-        part = slice(lo, hi)
-        gu, gv, dc, keep = g_u[:, part], g_v[:, part], d_c[:, part], inside[:, part]
-        out = [n[:, c, pad + r0 : pad + r1].view(b, hi - lo) for c in range(3)]
-        v = torch.arange(pad + r0, pad + r1, device=d_c.device, dtype=d_c.dtype).view(1, -1, 1) - k[:, 1, 2].view(
-            -1, 1, 1
-        )
-        n_x = torch.mul(gu, fx, out=out[0])
-        n_y = torch.mul(gv, fy, out=out[1])
-        gu_u = torch.mul(gu.view(b, -1, w), u, out=buf.gu_u.view(b, -1, w)).view(b, -1)
-        gv_v = torch.mul(gv.view(b, -1, w), v, out=buf.gv_v.view(b, -1, w)).view(b, -1)
-        z = torch.sub(torch.sub(dc, gu_u, out=out[2]), gv_v, out=out[2])
-        q = torch.mul(n_x, n_x, out=buf.q).addcmul_(n_y, n_y)
-        norm2 = _squared_norm(q, z, None, buf)
-        _orient_and_normalise(n_x, n_y, z, norm2, None, None, q, None, keep, orientation, buf, out=out)
 
 
 def _candidates_3f2n(img: Flat, d_c: Tensor, g_u: Tensor, g_v: Tensor) -> tuple[Tensor, Tensor]:

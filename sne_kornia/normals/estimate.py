@@ -37,7 +37,8 @@ Conventions (all methods, ``official=False``):
 - Camera frame: x right, y down, z forward; ``camera_matrix`` is a pinhole matrix ``[[fx, 0, cx], [0, fy, cy],
   [0, 0, 1]]`` with 0-based pixel coordinates.
 - Where the inverse-depth gradient is exactly zero (a fronto-parallel patch), or no neighbour gives a candidate,
-  the normal is the optical axis.
+  the normal is the optical axis (``"tangent"`` gets it from its formula, exactly; the other methods where
+  :math:`n_x^2 + n_y^2` is below the smallest normal float).
 - ``orientation="camera"`` (default): normals point towards the camera, :math:`n \cdot P \le 0` with :math:`P` the
   3D point (a fronto-parallel plane gives ``(0, 0, -1)``). ``"away"``: :math:`n \cdot P \ge 0`, the convention of
   :func:`kornia.geometry.depth.depth_to_normals` (kornia 0.9): it normalises the cross product
@@ -46,24 +47,29 @@ Conventions (all methods, ``official=False``):
   the border and does not handle invalid depth, so its values differ from SNE's away from planes.
   ``"ny_nonpositive"``: the paper's flip, :math:`n_y \le 0` (road normals point up); where :math:`n_y = 0` the
   camera rule decides.
-- Invalid depth: 0, negative, NaN, +-inf, or ``False`` in ``mask``. A pixel gets an estimate only when every
-  pixel of its ``max(kernel_size, 3)`` square window (the derivative kernel and the 8 neighbours) is valid and
-  inside the image; other pixels, the image border included (``kernel_size // 2`` pixels, at least 1), get a
-  zero normal and ``False`` in the returned mask. Invalid values are replaced before any arithmetic, so no NaN
-  or inf reaches the output or the gradients.
-- Inverse depth is rescaled per image by the mean over its valid pixels before the estimate (normals do not
-  depend on that scale), so float32 stays well conditioned in any depth unit.
+- Invalid depth: 0, negative, NaN, +-inf, below the smallest depth used (2^24 times the smallest normal float:
+  2.0e-31 in float32, 3.7e-301 in float64; the gradient grows like 1 / Z and must stay finite), or ``False`` in
+  ``mask``. A pixel gets an estimate only when every pixel of its ``max(kernel_size, 3)`` square window (the
+  derivative kernel and the 8 neighbours) is valid and inside the image; other pixels, the image border included
+  (``kernel_size // 2`` pixels, at least 1), get a zero normal and ``False`` in the returned mask. Invalid values
+  are replaced before any arithmetic, so no NaN or inf reaches the output or the gradients.
+- Inverse depth is rescaled per image to ``Z_min / Z`` (``Z_min`` the nearest valid depth; disparity: divided by
+  its largest valid value), at least 2^-40: normals do not depend on that scale, float32 stays far from under-
+  and overflow in any depth unit, and a pixel more than 2^40 times farther than the nearest one is taken at that
+  distance. The scale is a constant for autograd.
 - float16 / bfloat16 inputs are computed in float32 and the result is cast back.
-- Implementation (where to look): the checks are :mod:`sne_kornia.normals.checks`; the image is processed as a
-  flat row-major array (:mod:`sne_kornia.normals._flat`), so every neighbour is a contiguous shifted view; the
-  gradient is :func:`sne_kornia.normals.kernels.flat_gradient`, the methods and the orientation
-  :mod:`sne_kornia.normals._methods`, SNE's neighbour sums :mod:`sne_kornia.normals._sne_sums`. Without autograd
-  (``torch.no_grad()`` or inputs that do not require grad) SNE, the ``"edge_aware"`` difference, ``"tangent"``
-  and the final normalisation run in cache-sized chunks with preallocated buffers (the elementwise work is
-  memory-bound, so keeping the temporaries in cache is what makes them fast); with autograd SNE's sums use the
-  same chunked forward and a hand-written backward (a :class:`torch.autograd.Function`, once differentiable).
-  While tracing (ONNX export, ``torch.compile``) plain out-of-place ops are used. Each formula is written once
-  for all paths; the paths agree to float round-off.
+- Implementation (where to look): the checks are :mod:`sne_kornia.normals.checks`. ``"tangent"`` (the default)
+  has two implementations: on the CPU without autograd, :mod:`sne_kornia.normals._tangent` runs the whole
+  estimate in cache-sized chunks of rows with float ops only (the work is memory-bound); on other devices, with
+  autograd and under ``torch.compile``, :mod:`sne_kornia.normals._device` computes it in 38 whole-image operator
+  calls at any batch size. The other methods work on a flat row-major array (:mod:`sne_kornia.normals._flat`), so
+  every neighbour is a contiguous shifted view; the gradient is :func:`sne_kornia.normals.kernels.flat_gradient`,
+  the methods and the orientation :mod:`sne_kornia.normals._methods`, SNE's neighbour sums
+  :mod:`sne_kornia.normals._sne_sums`. Without autograd SNE, the ``"edge_aware"`` difference and the final
+  normalisation run in chunks with preallocated buffers; with autograd SNE's sums use the same chunked forward and
+  a hand-written backward (a :class:`torch.autograd.Function`, once differentiable). ONNX export and
+  ``torch.jit.trace`` take plain out-of-place ops (:mod:`sne_kornia.normals._methods`) for every method. Each
+  formula is written once per path; the paths agree to float round-off.
 """
 
 from __future__ import annotations
@@ -71,7 +77,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from sne_kornia.normals._device import device_tangent
 from sne_kornia.normals._methods import inverse_depth, normals_from_inverse_depth
+from sne_kornia.normals._tangent import tangent_cpu
 from sne_kornia.normals.checks import check_camera_matrix, check_choice, check_depth, check_image_size, check_mask
 from sne_kornia.normals.kernels import check_kernel
 
@@ -135,6 +143,7 @@ def estimate_normals(
     orientation: str = "camera",
     official: bool = False,
     return_mask: bool = False,
+    _path: str | None = None,
 ) -> Tensor | tuple[Tensor, Tensor]:
     r"""Estimate unit surface normals from a depth (or disparity) map with SNE or 3F2N.
 
@@ -162,6 +171,9 @@ def estimate_normals(
             official code uses (``"sne"``, ``"fd"``, 3, ``"ny_nonpositive"``, ``"depth"``); the defaults stand for
             those.
         return_mask: also return the bool mask of pixels that got an estimate.
+        _path: private, for tests and benchmarks: ``"cpu"`` or ``"device"`` forces the ``"tangent"`` method's
+            implementation (default: ``"cpu"`` for CPU tensors, the device path for others and under
+            ``torch.compile``).
 
     Returns:
         unit normals :math:`(B, 3, H, W)` in the camera frame (x right, y down, z forward), dtype of ``depth``,
@@ -191,11 +203,33 @@ def estimate_normals(
         return (normals, valid) if return_mask else normals
 
     check_image_size(depth, kernel_size)
+    b, _, h, w = depth.shape
+    if b == 0 and not torch.jit.is_tracing():  # an empty batch has empty normals (chunks are sized per image)
+        normals = depth.new_zeros(0, 3, h, w)
+        return (normals, torch.zeros(0, 1, h, w, dtype=torch.bool, device=depth.device)) if return_mask else normals
     compute = torch.float32 if depth.dtype in (torch.float16, torch.bfloat16) else depth.dtype
-    inv, valid = inverse_depth(depth.to(compute), input_type, mask)
-    normals, out_mask = normals_from_inverse_depth(inv, valid, camera_matrix, method, kernel, kernel_size, orientation)
+    work = depth.to(compute)
+    if method == "tangent" and not _exporting():
+        path = _path or ("cpu" if work.device.type == "cpu" else "device")
+        graph = torch.is_grad_enabled() and (work.requires_grad or camera_matrix.requires_grad)
+        settings = (mask, input_type, kernel, kernel_size, orientation)
+        if path == "cpu" and not graph and not torch.compiler.is_compiling():
+            normals, out_mask = tangent_cpu(work, camera_matrix, *settings)
+        else:
+            normals, out_mask = device_tangent(work, camera_matrix, *settings)
+    else:
+        inv, valid = inverse_depth(work, input_type, mask)
+        normals, out_mask = normals_from_inverse_depth(
+            inv, valid, camera_matrix, method, kernel, kernel_size, orientation
+        )
     normals = normals.to(depth.dtype)
     return (normals, out_mask) if return_mask else normals
+
+
+def _exporting() -> bool:
+    """ONNX export or ``torch.jit.trace``: the plain-op path of :mod:`sne_kornia.normals._methods`, which every
+    exporter takes (the device path's strided views do not export)."""
+    return bool(torch.jit.is_tracing() or torch.onnx.is_in_onnx_export())
 
 
 class SNE(nn.Module):

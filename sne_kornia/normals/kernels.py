@@ -182,26 +182,27 @@ def _edge_aware(
     and ``out`` when given (the chunked path).
 
     The result is ``central + k (f - b) / 2`` with ``k`` in ``{-1, 0, 1}`` (1: the forward difference, -1: the
-    backward one, 0: the central one); ``min < max / 2``  <=>  ``3 | |b| - |f| | > |f| + |b|``.
+    backward one, 0: the central one). The tests are exact in floating point: ``min < max / 2`` is the sign of
+    ``max - 2 min`` (one rounding of an exact product) and the threshold the sign of ``|f - b| - limit``; ``k`` is
+    ``sign((|b| - |f|) v)`` with ``v = max(min(max - 2 min, |f - b| - limit), 0)``: float ops only (comparisons
+    into bool tensors are several times slower on a CPU), and a constant for autograd.
     """
-    f_abs = torch.abs(forward, out=buf.f_abs)
-    b_abs = torch.abs(backward, out=buf.b_abs)
-    toward = torch.sub(b_abs, f_abs, out=buf.toward)
-    diff = torch.sub(forward, backward, out=buf.diff)
-    toward3 = torch.mul(torch.abs(toward, out=buf.toward3), 3.0, out=buf.toward3)
-    balanced = torch.le(toward3, torch.add(f_abs, b_abs, out=buf.spread), out=buf.balanced)
-    straight = torch.le(torch.abs(diff, out=buf.diff_abs), limit, out=buf.straight)
-    central_only = torch.logical_or(balanced, straight, out=buf.central_only)
-    sign = torch.sign(toward, out=buf.k)
-    # The same k either way (up to the sign of a zero, which cannot reach the result: the central difference is
-    # never -0); in place, masked_fill_ is the fast one, and the product is the graph autograd always had.
-    k = sign.masked_fill_(central_only, 0.0) if buf.inplace else sign * ~central_only
+    with torch.no_grad():
+        f_abs = torch.abs(forward, out=buf.f_abs)
+        b_abs = torch.abs(backward, out=buf.b_abs)
+        larger = torch.maximum(f_abs, b_abs, out=buf.larger)
+        smaller = torch.minimum(f_abs, b_abs, out=buf.smaller)
+        lopsided = torch.sub(larger, smaller, alpha=2.0, out=buf.larger)
+        diff = torch.sub(forward, backward, out=buf.diff)
+        change = torch.sub(torch.abs(diff, out=buf.smaller), limit, out=buf.smaller)
+        both = torch.minimum(lopsided, change, out=buf.larger).clamp_min_(0.0)
+        k = torch.sub(b_abs, f_abs, out=buf.k).mul_(both).sign_()
+    diff = buf.diff if buf.inplace else forward - backward
     central = torch.mul(torch.add(forward, backward, out=out), 0.5, out=out)
     return torch.addcmul(central, k, diff, value=0.5, out=out)
 
 
-_EDGE_AWARE_BUFFERS = "forward backward limit f_abs b_abs toward diff toward3 spread diff_abs k"
-_EDGE_AWARE_FLAGS = "balanced straight central_only"
+_EDGE_AWARE_BUFFERS = "forward backward limit f_abs b_abs larger smaller diff k"
 
 
 def inverse_depth_gradient(
@@ -290,7 +291,7 @@ def _flat_edge_aware(img: Flat, inplace: bool) -> tuple[torch.Tensor, torch.Tens
         )
     with torch.no_grad():
         g_u, g_v = torch.empty_like(d_c), torch.empty_like(d_c)
-        work = Buffers.for_chunks(d_c, img.length, _EDGE_AWARE_BUFFERS, bools=_EDGE_AWARE_FLAGS)
+        work = Buffers.for_chunks(d_c, img.length, _EDGE_AWARE_BUFFERS)
         for lo, hi, buf in work.chunks():
             dc = d_c[:, lo:hi]
             limit = torch.mul(torch.abs(dc, out=buf.limit), EDGE_AWARE_RELATIVE, out=buf.limit)

@@ -99,7 +99,7 @@ class TestExceptions:
             estimate_normals(depth, k[None, None])
         with pytest.raises(TypeError, match="floating point"):
             estimate_normals(depth, k.int())
-        with pytest.raises(ValueError, match="batch size must be 1 or 1"):
+        with pytest.raises(ValueError, match="camera_matrix holds 3 matrices but depth has batch 1"):
             estimate_normals(depth, k[None].expand(3, 3, 3))
         for (r, c), value, match in [
             ((0, 1), 0.5, "skew"),
