@@ -8,6 +8,8 @@ OpenCV's vectorised kernels where NumPy would allocate many full-size temporarie
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -21,13 +23,19 @@ _LOWRES = 4
 
 def periodic_noise(rng: np.random.Generator, size: int = _TILE, beta: float = 1.6) -> np.ndarray:
     """Zero-mean, unit-std, seamlessly tileable ``(size, size)`` float32 noise with a ``1 / f^beta`` spectrum."""
-    white = rng.standard_normal((size, size))
+    white = rng.standard_normal((size, size), dtype=np.float32)
+    field = np.fft.irfft2(np.fft.rfft2(white) * _spectrum(size, beta), s=(size, size))
+    field -= field.mean()
+    return (field / (field.std() + 1e-12)).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _spectrum(size: int, beta: float) -> np.ndarray:
+    """The amplitude filter of :func:`periodic_noise` (float32, no DC), the same for every frame."""
     fy, fx = np.fft.fftfreq(size), np.fft.rfftfreq(size)
     radius = np.sqrt(fy[:, None] ** 2 + fx[None, :] ** 2)
     radius[0, 0] = np.inf  # no DC
-    field = np.fft.irfft2(np.fft.rfft2(white) / radius ** (beta / 2.0 + 0.5), s=(size, size))
-    field -= field.mean()
-    return (field / (field.std() + 1e-12)).astype(np.float32)
+    return (1.0 / radius ** (beta / 2.0 + 0.5)).astype(np.float32)
 
 
 def material_ids(scene: Scene, hits: Hits) -> np.ndarray:
@@ -242,29 +250,30 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
             glow += (lt.street_lamps * cos / (1.0 + r2 / 9.0)).astype(np.float32)
         terms.append(glow)
         colours.append(np.array([1.0, 0.8, 0.5]))
-    if wet is not None and L[1] > 0:
-        # Wet asphalt: a tight highlight of the sun (Blinn-Phong, exponent ~60) hiding the road texture.
-        inv = 1.0 / np.sqrt((d * d).sum(axis=0))
-        hx, hy, hz = L[0] - d[0] * inv, L[1] - d[1] * inv, L[2] - d[2] * inv
-        nh = (n[0] * hx + n[1] * hy + n[2] * hz) / np.sqrt(hx * hx + hy * hy + hz * hz + 1e-9)
-        spec = np.where(ground & (ndotl > 0), np.exp(60.0 * (nh - 1.0)), 0.0).astype(np.float32)
-        spec_term = wet * spec
-    else:
-        spec_term = None
     M = np.stack(colours, axis=1).astype(np.float32)  # (3, k)
     light = cv2.transform(cv2.merge(terms), M)
     rgb = cv2.multiply(alb, light)
-    if spec_term is not None:
-        rgb += cv2.merge([spec_term * np.float32(c) for c in lt.sun_color])
-
-    if wet is not None and lt.wetness > 0.3:
-        # A wet surface mirrors the sky, most at grazing angles (Schlick's Fresnel term): the far road
-        # turns sky-coloured and its texture disappears.
-        cos = np.clip(-(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) / np.sqrt((d * d).sum(axis=0)), 0.0, 1.0)
-        fresnel = np.where(ground, np.float32(0.04) + np.float32(0.96) * (1.0 - cos) ** 5, 0.0)
-        fresnel *= np.float32(0.6) * wet
-        rgb *= (1.0 - fresnel)[..., None]
-        rgb += fresnel[..., None] * lt.sky_horizon.astype(np.float32)
+    if wet is not None:
+        # Only the rows that hold wet ground: the road's band below the horizon.
+        rows = np.flatnonzero((wet > 0).any(axis=1))
+        band = slice(int(rows[0]), int(rows[-1]) + 1) if rows.size else slice(0, 0)
+        db, nb, wb, gb = d[:, band], n[:, band], wet[band], ground[band]
+        inv = 1.0 / np.sqrt((db * db).sum(axis=0))
+        if L[1] > 0:
+            # Wet asphalt: a tight highlight of the sun (Blinn-Phong, exponent ~60) hiding the road texture.
+            hx, hy, hz = L[0] - db[0] * inv, L[1] - db[1] * inv, L[2] - db[2] * inv
+            nh = (nb[0] * hx + nb[1] * hy + nb[2] * hz) / np.sqrt(hx * hx + hy * hy + hz * hz + 1e-9)
+            spec = np.where(gb & (ndotl[band] > 0), np.exp(60.0 * (nh - 1.0)), 0.0).astype(np.float32)
+            spec *= wb
+            rgb[band] += cv2.merge([spec * np.float32(c) for c in lt.sun_color])
+        if lt.wetness > 0.3:
+            # A wet surface mirrors the sky, most at grazing angles (Schlick's Fresnel term): the far road
+            # turns sky-coloured and its texture disappears.
+            cos = np.clip(-(nb[0] * db[0] + nb[1] * db[1] + nb[2] * db[2]) * inv, 0.0, 1.0)
+            fresnel = np.where(gb, np.float32(0.04) + np.float32(0.96) * (1.0 - cos) ** 5, 0.0)
+            fresnel *= np.float32(0.6) * wb
+            rgb[band] *= (1.0 - fresnel)[..., None]
+            rgb[band] += fresnel[..., None] * lt.sky_horizon.astype(np.float32)
     sky_rgb, glare = _sky_and_glare(scene, d)
     np.copyto(rgb, sky_rgb, where=sky[..., None])
     fog = np.exp(np.float32(-lt.fog_density) * np.where(sky, np.float32(500.0), depth))

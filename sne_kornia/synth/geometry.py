@@ -203,19 +203,33 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
 
     objects = scene.objects
     normals = np.zeros(d.shape, dtype=d.dtype)  # objects write theirs here; ground and curbs follow below
-    rects: list[tuple[int, int, int, int] | None] = []
-    for k, obj in enumerate(objects):
-        rect = screen_rect(cam, obj.corners())
-        rects.append(rect)
-        if rect is None:
+    corners = [obj.corners() for obj in objects]
+    rects = [screen_rect(cam, c) for c in corners]
+    nearest = [float(cam.project(c)[1].min()) for c in corners]
+    # Nearest objects first, and in each rectangle only the pixels that are not already nearer than the
+    # object's nearest corner: a row of buildings then costs little more than its front one.
+    for k in sorted(range(len(objects)), key=lambda i: nearest[i]):
+        if rects[k] is None:
             continue
-        r0, r1, c0, c1 = rect
-        _, zc = cam.project(obj.corners())
-        if zc.min() > 0 and t_best[r0:r1, c0:c1].max() < zc.min():
-            continue  # everything in its rectangle is already nearer than its nearest corner
-        dd = d[:, r0:r1, c0:c1]
-        t, normal = obj.shape.intersect(o, dd, t_min=T_MIN)
-        _update(t_best[r0:r1, c0:c1], prim[r0:r1, c0:c1], t, PRIM_FIRST_OBJECT + k, normals[:, r0:r1, c0:c1], normal)
+        r0, r1, c0, c1 = rects[k]
+        sub_t = t_best[r0:r1, c0:c1]
+        pid = PRIM_FIRST_OBJECT + k
+        if nearest[k] > 0:
+            need = sub_t > nearest[k]
+            count = int(np.count_nonzero(need))
+            if count == 0:
+                continue
+            if count < need.size // 2:
+                rows, cols = np.nonzero(need)
+                t, normal = objects[k].shape.intersect(o, d[:, r0 + rows, c0 + cols], t_min=T_MIN)
+                closer = t < sub_t[rows, cols]
+                rr, cc = rows[closer], cols[closer]
+                sub_t[rr, cc] = t[closer]
+                prim[r0 + rr, c0 + cc] = pid
+                normals[:, r0 + rr, c0 + cc] = normal[:, closer]
+                continue
+        t, normal = objects[k].shape.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
+        _update(sub_t, prim[r0:r1, c0:c1], t, pid, normals[:, r0:r1, c0:c1], normal)
 
     sky = prim == PRIM_SKY
     depth = np.where(sky, 0.0, t_best).astype(d.dtype)
@@ -329,7 +343,8 @@ def shadowed(scene: Scene, hits: Hits, light_dir: np.ndarray, candidates: np.nda
             continue
         r0, r1, c0, c1 = rect
         lc = corners @ basis.T  # (8, 3) light-space corners
-        lo, hi = lc.min(axis=0) - 1e-3, lc.max(axis=0) + 1e-3
+        # Python floats: NumPy float64 scalars would make each comparison convert the float32 arrays first.
+        lo, hi = (lc.min(axis=0) - 1e-3).tolist(), (lc.max(axis=0) + 1e-3).tolist()
         la, lb, lcv = ls[0, r0:r1, c0:c1], ls[1, r0:r1, c0:c1], ls[2, r0:r1, c0:c1]
         cand = candidates[r0:r1, c0:c1] & ~out[r0:r1, c0:c1]
         cand &= (la >= lo[0]) & (la <= hi[0]) & (lb >= lo[1]) & (lb <= hi[1]) & (lcv <= hi[2])
