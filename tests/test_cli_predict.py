@@ -142,3 +142,10 @@ def test_non_finite_registry_weights_are_refused(frames, tmp_path, capsys, tiny_
     err = capsys.readouterr().err
     assert "non-finite weights" in err and "nan-net" in err and err.count("\n") == 1
     assert not (tmp_path / "o" / "prob").exists()
+
+
+def test_images_of_one_name_are_refused(frames, entry, tmp_path, capsys):
+    io.write_rgb(frames / "rgb" / "a.jpg", np.zeros((H, W, 3), np.uint8))
+    argv = ["predict", "--rgb", str(frames / "rgb"), "--depth", str(frames / "depth"), "--calib", str(frames / "K.txt")]
+    assert main([*argv, "--weights", entry, "-o", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "share the name 'a'" in capsys.readouterr().err

@@ -143,7 +143,8 @@ class FrameTriples(RoadDataset):
 
     Raises:
         FileNotFoundError: a file or folder is missing, or a frame has no depth / camera file (named).
-        ValueError: a folder of images with a single depth file.
+        ValueError: a folder of images with a single depth file (or the reverse), or two images of one name
+            (``a.png``, ``a.jpg``).
 
     Samples are as the data sets' (:mod:`sne_kornia.data.sample`), without ``label``.
     """
@@ -154,7 +155,13 @@ class FrameTriples(RoadDataset):
         rgb, depth, calib = Path(rgb), Path(depth), Path(calib)
         images = _files(rgb, RGB_SUFFIXES, "colour image")
         if rgb.is_dir() != depth.is_dir():
-            raise ValueError(f"--rgb {rgb} and --depth {depth} must both be files or both be folders (named alike)")
+            raise ValueError(f"rgb {rgb} and depth {depth} must both be files or both be folders (named alike)")
+        stems: dict[str, Path] = {}
+        for image in images:
+            if stems.setdefault(image.stem, image) != image:
+                raise ValueError(
+                    f"{stems[image.stem]} and {image} share the name {image.stem!r}: their outputs would collide"
+                )
         depths = _files(depth, DEPTH_SUFFIXES, "depth map")
         by_stem = {f.stem: f for f in depths}
         frames = []
