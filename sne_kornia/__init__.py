@@ -11,26 +11,38 @@ Example:
     >>> sne_kornia.estimate_normals(depth, K).shape
     torch.Size([1, 3, 8, 8])
 
-Subpackages are imported on first use (``import sne_kornia`` loads only the normals estimator):
-``normals``, ``io``, ``viz``, ``metrics``, ``depth``, ``kitti``, ``data``, ``synth``, ``engine``.
+Everything is imported on first use, torch included (``import sne_kornia`` is instant, so the command line's
+``--help`` is too): the three names above, and the subpackages ``normals``, ``io``, ``viz``, ``metrics``,
+``depth``, ``kitti``, ``data``, ``synth``, ``engine``, ``cv``.
 """
 
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
-from sne_kornia.normals.estimate import SNE, estimate_normals
-from sne_kornia.wrap import with_sne
+if TYPE_CHECKING:  # for type checkers and IDEs; at run time they load on first use (see __getattr__)
+    from sne_kornia.normals.estimate import SNE, estimate_normals
+    from sne_kornia.wrap import with_sne
 
 __version__ = "0.1.0"
 
-_LAZY = ("normals", "io", "viz", "metrics", "depth", "kitti", "data", "synth", "engine")
+_LAZY = ("normals", "io", "viz", "metrics", "depth", "kitti", "data", "synth", "engine", "cv")
+_NAMES = {
+    "SNE": "sne_kornia.normals.estimate",
+    "estimate_normals": "sne_kornia.normals.estimate",
+    "with_sne": "sne_kornia.wrap",
+}
 
 __all__ = ["SNE", "estimate_normals", "with_sne", "__version__", *_LAZY]
 
 
 def __getattr__(name: str):
     # Lazy submodules keep `import sne_kornia` light (no OpenCV, matplotlib or data code until asked for).
+    if name in _NAMES:
+        value = getattr(importlib.import_module(_NAMES[name]), name)
+        globals()[name] = value  # later lookups skip __getattr__
+        return value
     if name in _LAZY:
         return importlib.import_module(f"sne_kornia.{name}")
     raise AttributeError(f"module 'sne_kornia' has no attribute {name!r}")

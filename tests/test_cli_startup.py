@@ -151,11 +151,6 @@ def test_normals_device_cuda_without_cuda_is_one_line(tmp_path, capsys):
     assert err.startswith("sne-kornia normals: error: --device 'cuda': CUDA is not available") and err.count("\n") == 1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sne_kornia/__init__.py imports the normals estimator (torch) eagerly; once it is lazy (PEP 562), "
-    "`sne-kornia --help` imports no torch and this marker goes",
-)
 def test_help_through_the_console_script_imports_no_torch():
     out = subprocess.run(
         [sys.executable, "-X", "importtime", "-m", "sne_kornia.cli", "--help"], capture_output=True, text=True
