@@ -263,3 +263,16 @@ def test_atomic_save_names_its_temporary_as_the_sweeper_expects(tmp_path, monkey
 
 def test_checkpoint_error_is_still_the_base(tmp_path):
     assert issubclass(NonFiniteCheckpointError, CheckpointError) and issubclass(CheckpointWriteError, CheckpointError)
+
+
+def test_cli_evaluate_of_a_diverged_checkpoint_is_one_line_and_exit_2(tmp_path, tiny_cfg, toy_sets, capsys):
+    from sne_kornia.cli import main
+
+    run = _trained_run(tmp_path, tiny_cfg, toy_sets).run_dir
+    bad = tmp_path / "diverged.pt"
+    _broken_copy(run / "best.pt", bad)
+    capsys.readouterr()
+    assert main(["evaluate", "--checkpoint", str(bad), "--device", "cpu", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert err.startswith("sne-kornia evaluate: error: checkpoint") and f"{bad} holds non-finite weights" in err
