@@ -263,3 +263,22 @@ def test_roadseg_resnet18_trains_one_step_at_64x96(tmp_path, data_root, setup):
     assert again["frames"] == result["val_metrics"]["frames"] > 0
     for key in ("tp", "fp", "fn", "tn"):
         assert again[key] == result["val_metrics"][key], key
+
+
+def test_train_takes_model_kwargs_weights_and_checks_the_device(capsys):
+    import argparse
+
+    from sne_kornia.cli.train import build_parser, config_from_args
+
+    p = build_parser(argparse.ArgumentParser())
+    args = p.parse_args(
+        ["--recipe", "synthetic", "--arch", "unet", "--model-kwargs", '{"base_width": 4}', "--weights", "my-unet"]
+    )
+    cfg = config_from_args(args)
+    assert cfg.model_kwargs == {"base_width": 4} and cfg.weights == "my-unet"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--recipe", "synthetic", "--model-kwargs", "[1, 2]"])
+    assert "--model-kwargs" in capsys.readouterr().err
+    if not __import__("torch").cuda.is_available():
+        assert main(["train", "--recipe", "synthetic", "--device", "cuda", "--no-progress"]) == 2
+        assert "CUDA is not available" in capsys.readouterr().err

@@ -7,6 +7,8 @@ import json
 import sys
 from typing import Any
 
+from sne_kornia.cli._args import add_model_kwargs
+
 HELP = "train a model on a recipe's data (SGD, early stopping on val F-score, test with the best checkpoint)"
 
 # Fields that may change when a run is resumed (extending it, or moving it to another machine).
@@ -16,6 +18,13 @@ RESUMABLE = {"epochs", "patience", "workers", "device", "progress", "eval_batch_
 def add_model_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backbone", default=None, help="encoder of the network (default: the network's)")
     p.add_argument("--backbone-weights", default=None, metavar="FILE", help="local ImageNet weights for the encoder")
+    p.add_argument(
+        "--weights",
+        default=None,
+        metavar="FILE|NAME",
+        help="start from these whole-model weights: a file, or a name in the local registry (`sne-kornia zoo list`)",
+    )
+    add_model_kwargs(p)
     p.add_argument("--data-root", default=None, metavar="DIR", help="data folder (default: the recipe's)")
     p.add_argument("--size", default=None, metavar="HxW", help="network input size (default: the recipe's)")
     p.add_argument("--epochs", type=int, default=None, help="maximum epochs (default: the recipe's)")
@@ -112,6 +121,8 @@ _FIELDS = (
     "setup",
     "backbone",
     "backbone_weights",
+    "weights",
+    "model_kwargs",
     "data_root",
     "size",
     "epochs",
@@ -185,19 +196,13 @@ def _norm(v: Any) -> Any:
     return v
 
 
-def format_metrics(name: str, m: dict[str, Any] | None) -> str:
-    if not m:
-        return f"{name}: (none)"
-    return (
-        f"{name}: Acc {m['accuracy']:.4f}  Pre {m['precision']:.4f}  Rec {m['recall']:.4f}  "
-        f"F {m['fscore']:.4f}  IoU {m['iou']:.4f}  ({m.get('frames', '?')} frames)"
-    )
-
-
 def run(args: argparse.Namespace) -> int:
+    from sne_kornia.cli._args import check_device
+    from sne_kornia.cli._output import format_scores
     from sne_kornia.engine import NonFiniteLossError, train
     from sne_kornia.engine.distributed import is_main_process
 
+    check_device(args.device)
     cfg = config_from_args(args)
     try:
         result = train(cfg, resume=args.resume)
@@ -214,8 +219,8 @@ def run(args: argparse.Namespace) -> int:
             f"best epoch: {result.best_epoch} of {result.epochs_run}"
             + (" (stopped early)" if result.stopped_early else "")
         )
-        print(format_metrics("val ", result.val_metrics))
-        print(format_metrics("test", result.test_metrics))
+        print(format_scores("val ", result.val_metrics))
+        print(format_scores("test", result.test_metrics))
         print(f"best checkpoint: {result.best_checkpoint}")
         if cfg.register_as:
             print(f"registered as: {cfg.register_as} (zoo.load({cfg.register_as!r}))")
