@@ -42,27 +42,38 @@ def valid_depth(depth: Tensor, input_type: str) -> Tensor:
     return torch.clamp(depth, smallest_depth(depth.dtype), torch.finfo(depth.dtype).max) == depth
 
 
-def scale_inverse_depth(depth: Tensor, valid: Tensor, input_type: str, dims: tuple[int, ...], sign: float) -> Tensor:
+def scale_inverse_depth(
+    depth: Tensor, valid: Tensor, input_type: str, dims: tuple[int, ...], sign: float, out: Tensor | None = None
+) -> Tensor:
     """Inverse depth scaled into ``[FLOOR, 1]`` (times ``sign``), ``sign * FLOOR`` where not valid.
 
     ``Z_min / Z`` for depth (``Z_min`` the nearest valid depth over ``dims``), ``d / d_max`` for disparity. The
     normals do not depend on the scale, which is a constant for autograd; the one division by the depth has the
-    gradient ``-(Z_min / Z) / Z``, finite for every valid depth.
+    gradient ``-(Z_min / Z) / Z``, finite for every valid depth. ``out``: written in place there (no autograd).
     """
     info = torch.finfo(depth.dtype)
     if input_type == "depth":
-        zc = torch.where(valid, depth, float("inf"))
+        zc = _where(valid, depth, float("inf"), out)
         with torch.no_grad():  # no valid pixel: inf, and the largest float keeps Z_min / inf = 0, not NaN
             nearest = torch.amin(zc, dim=dims, keepdim=True).clamp_max(info.max)
             scale = nearest if sign > 0 else -nearest
-        inv = scale / zc
+        inv = torch.div(scale, zc, out=out)
     else:
-        dc = torch.where(valid, depth, 0.0)
+        dc = _where(valid, depth, 0.0, out)
         with torch.no_grad():
             farthest = torch.amax(dc, dim=dims, keepdim=True).clamp_min(info.tiny)
             scale = farthest if sign > 0 else -farthest
-        inv = dc / scale
+        inv = torch.div(dc, scale, out=out)
+    if out is not None:
+        return inv.clamp_min_(INVERSE_DEPTH_FLOOR) if sign > 0 else inv.clamp_max_(-INVERSE_DEPTH_FLOOR)
     return inv.clamp_min(INVERSE_DEPTH_FLOOR) if sign > 0 else inv.clamp_max(-INVERSE_DEPTH_FLOOR)
+
+
+def _where(valid: Tensor, x: Tensor, value: float, out: Tensor | None) -> Tensor:
+    """``torch.where(valid, x, value)``, into ``out`` when given (that overload takes tensors only)."""
+    if out is None:
+        return torch.where(valid, x, value)
+    return torch.where(valid, x, torch.tensor(value, dtype=x.dtype), out=out)
 
 
 def _strided(x: Tensor, size: tuple[int, ...], stride: tuple[int, ...], offset: int) -> Tensor:

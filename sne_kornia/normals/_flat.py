@@ -46,6 +46,23 @@ class Flat:
         self.data = torch.nn.functional.pad(image.reshape(b, h * w), (pad, pad))
         self.base = pad + pad * w
 
+    @classmethod
+    def empty(cls, b: int, h: int, w: int, pad: int, dtype: torch.dtype) -> Flat:
+        """A zero-padded flat buffer to write the image into, through :meth:`image` (no copy of a padded one)."""
+        self = cls.__new__(cls)
+        self.b, self.h, self.w, self.pad = b, h, w, pad
+        self.rows = h - 2 * pad
+        self.length = self.rows * w
+        self.data = torch.empty(b, h * w + 2 * pad, dtype=dtype)
+        self.data[:, :pad].zero_()
+        self.data[:, h * w + pad :].zero_()
+        self.base = pad + pad * w
+        return self
+
+    def image(self) -> Tensor:
+        """The ``(B, 1, H, W)`` image inside the padding (a view)."""
+        return self.data[:, self.pad : self.pad + self.h * self.w].view(self.b, 1, self.h, self.w)
+
     def at(self, offset: int, extra: int = 0) -> Tensor:
         """The working range shifted by ``offset`` elements, widened by ``extra`` on both sides."""
         start = self.base + offset - extra

@@ -212,8 +212,10 @@ def estimate_normals(
     if method == "tangent" and not _exporting():
         path = _path or ("cpu" if work.device.type == "cpu" else "device")
         graph = torch.is_grad_enabled() and (work.requires_grad or camera_matrix.requires_grad)
+        # The CPU kernel's hand-written backward: w.r.t. the depth, with the edge-aware kernel (the default).
+        chunked = not graph or (kernel == "edge_aware" and not camera_matrix.requires_grad)
         settings = (mask, input_type, kernel, kernel_size, orientation)
-        if path == "cpu" and not graph and not torch.compiler.is_compiling():
+        if path == "cpu" and chunked and not torch.compiler.is_compiling():
             normals, out_mask = tangent_cpu(work, camera_matrix, *settings)
         else:
             normals, out_mask = device_tangent(work, camera_matrix, *settings)

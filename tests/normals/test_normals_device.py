@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+import sne_kornia.normals._tangent as tangent_module
 import sne_kornia.normals.estimate as estimate_module
 from sne_kornia.normals._device import device_tangent, smallest_depth
 from sne_kornia.normals.estimate import METHODS, ORIENTATIONS, estimate_normals
@@ -96,15 +97,23 @@ def test_device_path_equals_cpu_path(
     assert torch.equal(dev[~cpu_mask.expand_as(dev)], torch.zeros_like(dev[~cpu_mask.expand_as(dev)]))
 
 
-def test_device_path_gradients_equal_cpu_autograd(bumpy_depth, make_camera) -> None:
-    # With autograd the CPU takes the device path's code too; its gradient is that of the no-grad numbers.
+@pytest.mark.parametrize(("input_type", "orientation"), [("depth", "camera"), ("disparity", "ny_nonpositive")])
+def test_hand_written_backward_equals_device_autograd(
+    input_type: str, orientation: str, monkeypatch, bumpy_depth, make_camera
+) -> None:
+    # The CPU kernel's backward (chunked, hand-written) against autograd through the device path's ops, with
+    # small chunks (several per image, a ragged last one), invalid pixels and a depth edge.
     depth, k = _holey(bumpy_depth, 2, dtype=torch.float64), make_camera()
-    x = depth.clone().requires_grad_(True)
-    n = estimate_normals(x, k)
-    with torch.no_grad():
-        torch.testing.assert_close(n.detach(), estimate_normals(depth, k, _path="cpu"), rtol=0, atol=1e-12)
-    (g,) = torch.autograd.grad((n * torch.randn_like(n)).sum(), x)
-    assert torch.isfinite(g).all() and g.abs().max() > 0
+    depth = 1.0 / depth if input_type == "disparity" else depth
+    weights = torch.randn(2, 3, *depth.shape[-2:], dtype=depth.dtype, generator=torch.Generator().manual_seed(2))
+    monkeypatch.setattr(tangent_module, "_CHUNK", 150)  # 5 rows of 37 per image
+    grads = []
+    for path in ("cpu", "device"):
+        x = depth.clone().requires_grad_(True)
+        n = estimate_normals(x, k, input_type=input_type, orientation=orientation, _path=path)
+        grads.append(torch.autograd.grad((n * weights).sum(), x)[0])
+    assert torch.isfinite(grads[0]).all() and grads[0].abs().max() > 0
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.slow
