@@ -14,6 +14,7 @@ from sne_kornia.engine.comparison import (
     Profile,
     aggregate,
     cell_config,
+    cell_key,
     get_profile,
     mean_std,
     plan_cells,
@@ -171,3 +172,20 @@ def test_compare_cli_needs_a_profile_or_a_recipe(tmp_path, capsys):
     assert "--profile cpu|paper" in capsys.readouterr().err
     assert main(["compare", "--profile", "gpu", "-o", str(tmp_path), "--no-progress"]) == 2
     assert "unknown comparison profile 'gpu'" in capsys.readouterr().err
+
+
+def test_a_cell_in_training_elsewhere_is_not_trained_twice(tmp_path):
+    from filelock import FileLock
+
+    from sne_kornia.engine.comparison import prepare_data, run_cell
+    from sne_kornia.engine.comparison.cells import cell_dir
+
+    profile = tiny_profile()
+    manifest = prepare_data(profile, tmp_path, progress=False)
+    cell = plan_cells(profile, ("main",))[0]
+    folder = cell_dir(tmp_path, cell, cell_key(cell_config(profile, cell), manifest["digest"]))
+    folder.mkdir(parents=True)
+    with FileLock(str(folder / ".cell.lock")):
+        with pytest.raises(RuntimeError, match="being trained by another process"):
+            run_cell(profile, cell, tmp_path, manifest)
+    assert not (folder / "last.pt").exists()

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from filelock import FileLock, Timeout
+
 from .profiles import COUNTERPART, Profile
 
 __all__ = ["Cell", "cell_config", "cell_key", "plan_cells", "prepare_data", "run_cell", "study_datasets"]
@@ -166,6 +168,28 @@ def run_cell(profile: Profile, cell: Cell, out: Path, manifest: dict[str, Any], 
 
     Returns the cell's record (also written to ``cell.json`` in its folder).
     """
+    cfg = cell_config(profile, cell)
+    key = cell_key(cfg, manifest["digest"])
+    run_dir = cell_dir(out, cell, key)
+    record_path = run_dir / "cell.json"
+    if record_path.is_file():
+        return json.loads(record_path.read_text())
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(str(run_dir / ".cell.lock"))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise RuntimeError(
+            f"cell {run_dir.name} is being trained by another process (lock {run_dir / '.cell.lock'}); "
+            "wait for it, or stop that study first"
+        ) from None
+    try:
+        return _train_and_score(profile, cell, cfg, key, run_dir, manifest, progress)
+    finally:
+        lock.release()
+
+
+def _train_and_score(profile, cell, cfg, key, run_dir, manifest, progress) -> dict:
     import torch
 
     from sne_kornia.engine.build import model_from_checkpoint
@@ -174,12 +198,7 @@ def run_cell(profile: Profile, cell: Cell, out: Path, manifest: dict[str, Any], 
     from sne_kornia.engine.loaders import ResizeSample, TransformedDataset, make_eval_loader
     from sne_kornia.engine.trainer import resume_config, train
 
-    cfg = cell_config(profile, cell)
-    key = cell_key(cfg, manifest["digest"])
-    run_dir = cell_dir(out, cell, key)
     record_path = run_dir / "cell.json"
-    if record_path.is_file():
-        return json.loads(record_path.read_text())
     sets = study_datasets(profile, manifest)
     train_sets = {k: sets[k] for k in ("train", "val", "test")}
     start = time.perf_counter()

@@ -39,10 +39,21 @@ def select_cells(
     return cells
 
 
+def _exit_with_parent(parent: int) -> None:
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(2.0)
+    os._exit(1)  # the study was killed: a cell left running would race the next sitting's
+
+
 def _worker_init(threads: int) -> None:
+    import threading
+
     import torch
 
     torch.set_num_threads(threads)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
 
 def _run_one(profile: Profile, cell: Cell, out: str, manifest: dict[str, Any]) -> dict[str, Any]:
