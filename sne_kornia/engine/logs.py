@@ -71,6 +71,28 @@ class MetricsLog:
                     self._tb.add_scalar(key.replace("_", "/", 1), value, step)
             self._tb.flush()
 
+    @property
+    def tensorboard(self) -> bool:
+        """Whether TensorBoard events are written (the optional ``tensorboard`` package is installed)."""
+        return self._tb is not None
+
+    def log_images(self, tag: str, images: dict[str, Any], step: int) -> None:
+        """TensorBoard images (``{name: (H, W, 3) uint8}``) under ``tag/name``; nothing without TensorBoard."""
+        if self._tb is None:
+            return
+        for name, image in images.items():
+            self._tb.add_image(f"{tag}/{name}", image, step, dataformats="HWC")
+        self._tb.flush()
+
+    def log_scores(self, tag: str, scores: dict[str, Any], step: int) -> None:
+        """TensorBoard scalars ``tag/metric`` of a score dict (e.g. the test scores at the end of a run)."""
+        if self._tb is None:
+            return
+        for key, value in scores.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                self._tb.add_scalar(f"{tag}/{key}", value, step)
+        self._tb.flush()
+
     def _write_csv(self) -> None:
         columns: list[str] = []
         for r in self.records:

@@ -314,6 +314,27 @@ class Trainer:
 
     # -- pieces ----------------------------------------------------------------------------------------------
 
+    @property
+    def _bars(self) -> bool:
+        """Progress bars: asked for, on the main process, and stderr is a terminal."""
+        return bool(self.cfg.progress and self.main and sys.stderr.isatty())
+
+    def _prediction_images(self, frames: int = 2) -> dict[str, Any]:
+        """TP / FN / FP overlays (green / red / blue) of the first validation frames, for TensorBoard."""
+        from .predict import overlay_errors
+
+        batch = to_device(next(iter(self.val_loader)), self.device, self.channels_last)
+        was_training = self.model.training
+        self.model.eval()
+        with torch.inference_mode():
+            pred = self.model(batch).argmax(1) == 1
+        self.model.train(was_training)
+        images = {}
+        for i in range(min(frames, pred.shape[0])):
+            rgb = (batch["rgb"][i].float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255 + 0.5).astype("uint8")
+            images[f"frame{i}"] = overlay_errors(rgb, pred[i].cpu().numpy(), batch["label"][i].cpu().numpy())
+        return images
+
     def _make_augmentation(self) -> nn.Module:
         try:
             from sne_kornia.data.augment import RoadAugmentation
@@ -410,7 +431,7 @@ class Trainer:
             total=self.steps_per_epoch,
             desc=f"epoch {epoch + 1}/{cfg.epochs}",
             leave=False,
-            disable=not (cfg.progress and self.main),
+            disable=not self._bars,
             dynamic_ncols=True,
         )
         nonfinite = torch.zeros((), dtype=torch.bool, device=self.device)
@@ -481,7 +502,7 @@ class Trainer:
             self.device,
             amp=self.cfg.amp,
             channels_last=self.channels_last,
-            progress=self.cfg.progress and self.main,
+            progress=self._bars,
             desc="validate",
         )
 
@@ -503,7 +524,7 @@ class Trainer:
             initial=self.epoch,
             desc=f"train {cfg.arch}/{cfg.setup}",
             unit="epoch",
-            disable=not (cfg.progress and self.main),
+            disable=not self._bars,
             dynamic_ncols=True,
         )
         stopped_early = patience > 0 and self.bad_epochs >= patience
@@ -553,6 +574,18 @@ class Trainer:
                 loss=f"{record['train_loss']:.4f}", val_f=f"{val.get('fscore', float('nan')):.4f}", best=self.best_epoch
             )
             outer.update(1)
+            if self.main and not self._bars:
+                # Without a terminal (a log file) or with --no-progress: one plain line per epoch, no escape codes.
+                val_text = f", val F {100 * val['fscore']:.2f} %" if val else ""
+                print(
+                    f"{cfg.arch}/{cfg.setup} epoch {self.epoch}/{cfg.epochs}: step {self.step}, "
+                    f"loss {record['train_loss']:.4f}{val_text}, best epoch {self.best_epoch}, "
+                    f"{record['epoch_time_s']:.0f} s, {record['images_per_s']:.1f} images/s",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            if self.log is not None and self.log.tensorboard and self.val_loader is not None:
+                self.log.log_images("val", self._prediction_images(), self.step)
             stopped_early = patience > 0 and self.bad_epochs >= patience
 
     def _finish(self, stopped_early: bool) -> RunResult:
@@ -570,6 +603,8 @@ class Trainer:
         )
         if self.main:
             (self.run_dir / "result.json").write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+            if self.log is not None and test:
+                self.log.log_scores("test", test, self.step)
             if cfg.register_as is not None:
                 from sne_kornia.engine.register import register_run
 
@@ -592,7 +627,7 @@ class Trainer:
             self.device,
             amp=self.cfg.amp,
             channels_last=self.channels_last,
-            progress=self.cfg.progress and self.main,
+            progress=self._bars,
             desc="test",
         )
         metrics["epoch"] = int(best["epoch"])
