@@ -9,7 +9,13 @@ available), at 1242x375 (KITTI) and 640x480, batch 1 and 8: the no-grad inferenc
 (forward + backward w.r.t. the depth), the authors'-implementation stand-in (``official=True``), kornia's
 ``depth_to_normals`` and OpenCV's ``cv2.RgbdNormals`` (batch 8 = a loop of 8 calls).
 
-Usage: ``python bench/bench_normals.py [--quick] [--no-write]``; writes the ``normals`` section of
+Targets (#13), timed interleaved so that the machine's load hits both sides alike: the default estimator against
+OpenCV CROSS_PRODUCT at 1242x375, batch 8 against 8 x batch 1, forward + backward against inference, the paper's
+SNE against the default; each as the median of the per-round ratios. ``--device cuda``: frames/s of the default
+estimator on the GPU at 640x480, batch 1 and 64 (eager, and the device path under ``torch.compile``), next to
+3F2N's published 21 kHz.
+
+Usage: ``python bench/bench_normals.py [--quick] [--no-write] [--device cuda]``; writes the ``normals`` section of
 docs/benchmarks.md.
 """
 
@@ -232,7 +238,7 @@ def _differentiable(
 
 
 def speed_section(quick: bool) -> str:
-    devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
+    devices = [torch.device("cpu")]
     batches = (1,) if quick else (1, 8)
     repeats = 3 if quick else 9
     inference = {
@@ -289,12 +295,11 @@ def speed_section(quick: bool) -> str:
         time_row(name, no_grad(fn), cpu_only_row=True)
     note = (
         f"Median of 3 to {repeats} runs (fewer for slow rows) after 2 warm-up runs, in milliseconds per call "
-        "(a call = the whole batch); "
+        "(a call = the whole batch), one row after the other (so a change of the machine's load between rows "
+        "shows in them: the targets above are the interleaved ratios); "
         f"torch threads = {torch.get_num_threads()}. OpenCV runs one image at a time (batch 8 = 8 calls) and "
         f"its own thread pool ({cv2.getNumThreads()} threads). Inputs: the KITTI frame (1242x375) and the 3F2N "
-        f"frame (640x480) from ../shared, or analytic scenes of those sizes where it is absent. Targets from the "
-        f"issue: default inference <= 15 ms and differentiable <= 60 ms at 1242x375, batch 1 (OpenCV "
-        f"CROSS_PRODUCT ~5 ms, kornia ~100 ms, the authors' code ~250 ms)."
+        f"frame (640x480) from ../shared, or analytic scenes of those sizes where it is absent."
     )
     note += (
         f" Load average of the machine (1 min) at the start / end of the timing: {load_before:.1f} / "
@@ -302,6 +307,98 @@ def speed_section(quick: bool) -> str:
         f"shared the CPU and the times are inflated."
     )
     return note + "\n\n" + header + "\n" + "\n".join(rows)
+
+
+def targets_section(quick: bool) -> str:
+    """The #13 CPU targets as ratios of interleaved timings (one round = every case once, in turn)."""
+    depth, K = speed_inputs()["1242x375"]
+    depth8, K8 = depth.expand(8, -1, -1, -1).contiguous(), K.expand(8, -1, -1).contiguous()
+    cross = opencv("CROSS_PRODUCT")
+
+    def infer(fn: Estimator, d: torch.Tensor, k: torch.Tensor) -> Callable[[], object]:
+        def step() -> object:
+            with torch.inference_mode():
+                return fn(d, k)
+
+        return step
+
+    cases = {
+        "default b1": infer(ours(DEFAULT_METHOD, DEFAULT_KERNEL), depth, K),
+        "OpenCV b1": infer(cross, depth, K),
+        "default b8": infer(ours(DEFAULT_METHOD, DEFAULT_KERNEL), depth8, K8),
+        "OpenCV b8": infer(cross, depth8, K8),
+        "default fwd+bwd b1": _differentiable(DEFAULT_METHOD, DEFAULT_KERNEL)(depth, K),
+        "sne fd b1": infer(ours("sne", "fd"), depth, K),
+    }
+    rounds = 5 if quick else 25
+    times: dict[str, list[float]] = {name: [] for name in cases}
+    load_before = os.getloadavg()[0]
+    for step in cases.values():
+        step()
+    for _ in range(rounds):
+        for name, step in cases.items():
+            t0 = time.perf_counter()
+            step()
+            times[name].append(1000 * (time.perf_counter() - t0))
+
+    def ratio(num: str, den: str, scale: float = 1.0) -> float:
+        return statistics.median(a / (scale * b) for a, b in zip(times[num], times[den]))
+
+    rows = [
+        ("default inference / OpenCV CROSS_PRODUCT, batch 1", ratio("default b1", "OpenCV b1"), "<= 1"),
+        ("default inference / OpenCV CROSS_PRODUCT, batch 8", ratio("default b8", "OpenCV b8"), "<= 1"),
+        ("default batch 8 / (8 x batch 1)", ratio("default b8", "default b1", 8.0), "<= 1 (linear or better)"),
+        ("default forward + backward / inference, batch 1", ratio("default fwd+bwd b1", "default b1"), "<= 3"),
+        ("paper's SNE (sne, fd 3) / default, batch 1", ratio("sne fd b1", "default b1"), "<= 2"),
+    ]
+    table = ["| ratio (1242x375, CPU) | measured | target |", "|---|---:|---|"]
+    table += [f"| {name} | {value:.2f} | {target} |" for name, value, target in rows]
+    medians = ", ".join(f"{name} {statistics.median(t):.1f}" for name, t in times.items())
+    return (
+        f"Median of the per-round ratios over {rounds} interleaved rounds (every case once per round, in turn), "
+        f"torch threads = {torch.get_num_threads()}, OpenCV threads = {cv2.getNumThreads()}. Median ms: {medians}. "
+        f"Load average (1 min) at the start / end: {load_before:.1f} / {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores: above the core count other work shared the CPU, and the ratios are the figures "
+        "to read. Accuracy of the same estimators: the tables above (default 0.019 / 1.00 deg against CROSS_PRODUCT "
+        "0.076 / 1.86 on the analytic scenes / 3F2N frame).\n\n" + "\n".join(table)
+    )
+
+
+def gpu_section(quick: bool) -> str:
+    """Frames/s of the default estimator on CUDA at 640x480, batch 1 and 64: eager ``estimate_normals`` and the
+    device path compiled with ``torch.compile(fullgraph=True, dynamic=True)``."""
+    from sne_kornia.normals._device import device_tangent
+
+    if not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA device here (torch.cuda.is_available() is False)")
+    dev = torch.device("cuda")
+    depth, K = speed_inputs()["640x480"]
+    k = K.to(dev).reshape(-1, 3, 3)[:1]
+
+    def device_path(d: torch.Tensor) -> torch.Tensor:
+        return device_tangent(d, k, None, "depth", DEFAULT_KERNEL, 3, "camera")[0]
+
+    compiled = torch.compile(device_path, fullgraph=True, dynamic=True)
+    rows = ["| batch | eager estimate_normals (frames/s) | compiled device path (frames/s) |", "|---:|---:|---:|"]
+    for b in (1, 64):
+        d = depth.to(dev).expand(b, -1, -1, -1).contiguous()
+        with torch.inference_mode():
+            eager_ms = _median_ms(lambda d=d: estimate_normals(d, k), dev, 5 if quick else 50)
+            compiled_ms = _median_ms(lambda d=d: compiled(d), dev, 5 if quick else 50, warmup=3)
+        rows.append(f"| {b} | {1000 * b / eager_ms:,.0f} | {1000 * b / compiled_ms:,.0f} |")
+        print(f"[gpu] batch {b}: eager {eager_ms:.3f} ms, compiled {compiled_ms:.3f} ms", flush=True)
+    return (
+        f"{torch.cuda.get_device_name(dev)}, 640x480 (the 3F2N frame), no grad, median of the timed runs after "
+        "warm-up (CUDA synchronised). 3F2N's published figure: 21 kHz (21,000 frames/s) on CUDA at 640x480 "
+        "(their GPU).\n\n" + "\n".join(rows)
+    )
+
+
+GPU_NOT_RUN = (
+    "Not run: no GPU was available to this run (`python bench/bench_normals.py --device cuda` measures frames/s at "
+    "640x480, batch 1 and 64, next to 3F2N's published 21 kHz). The device path's operator count (38 calls per "
+    "call, any batch size) and its `torch.compile` are tested on the CPU (tests/normals/test_normals_device.py)."
+)
 
 
 def _previous_accuracy() -> str | None:
@@ -332,7 +429,12 @@ def main(argv: list[str] | None = None) -> int:
         help="keep the accuracy tables already in docs/benchmarks.md and re-time only (timings are "
         "load-sensitive, accuracy is not)",
     )
+    parser.add_argument(
+        "--device", choices=("cpu", "cuda"), default="cpu", help="cuda: also the GPU frames/s (needs a CUDA device)"
+    )
     args = parser.parse_args(argv)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA device here (torch.cuda.is_available() is False)")
     torch.set_num_threads(2)
     cv2.setNumThreads(2)
     t0 = time.perf_counter()
@@ -356,7 +458,8 @@ def main(argv: list[str] | None = None) -> int:
         acc_md,
     ]
     if not args.skip_speed:
-        body += ["### Speed", speed_section(args.quick)]
+        body += ["### Targets (#13)", targets_section(args.quick), "### Speed", speed_section(args.quick)]
+        body += ["### GPU", gpu_section(args.quick) if args.device == "cuda" else GPU_NOT_RUN]
     if reused is not None:
         body = [reused] + body[2:]
     body.append(f"Total benchmark time {time.perf_counter() - t0:.0f} s{' (--quick)' if args.quick else ''}.")

@@ -47,9 +47,26 @@ def tangent_cpu(
         n, out_mask = _TangentEdgeAware.apply(depth, camera_matrix, settings)
     else:
         with torch.no_grad():
-            n, out_mask, _ = _forward(depth, camera_matrix, *settings, save=False)
+            n, out_mask = _per_image(depth, camera_matrix, settings)
     if orientation == "ny_nonpositive":  # n . P <= 0 here; the paper's flip keeps that where n_y = 0
         n = torch.where(n[:, 1:2] > 0, -n, n)
+    return n, out_mask
+
+
+def _per_image(depth: Tensor, camera_matrix: Tensor, settings: tuple) -> tuple[Tensor, Tensor]:
+    """The no-grad estimate one image at a time, into one output: each image's chunks are its own rows, so the
+    chunk loop's cost per image (and its cache use) does not depend on the batch size."""
+    b, _, h, w = depth.shape
+    if b == 1:
+        n, out_mask, _ = _forward(depth, camera_matrix, *settings, save=False)
+        return n, out_mask
+    mask = settings[0]
+    n = torch.empty(b, 3, h, w, dtype=depth.dtype)
+    out_mask = torch.empty(b, 1, h, w, dtype=torch.bool)
+    for i in range(b):
+        k = camera_matrix[min(i, camera_matrix.shape[0] - 1)][None]
+        one = (None if mask is None else mask[i : i + 1], *settings[1:])
+        _, out_mask[i : i + 1], _ = _forward(depth[i : i + 1], k, *one, save=False, out=n[i : i + 1])
     return n, out_mask
 
 
@@ -83,9 +100,10 @@ def _forward(
     kernel_size: int,
     orientation: str,
     save: bool,
+    out: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, dict | None]:
-    """The chunked estimate; ``save``: also what :func:`_backward` needs (the selections ``k`` of both axes, the
-    norms, the scaled inverse depth and the validity), ``"edge_aware"`` only."""
+    """The chunked estimate (into ``out`` when given); ``save``: also what :func:`_backward` needs (the selections
+    ``k`` of both axes, the norms, the scaled inverse depth and the validity), ``"edge_aware"`` only."""
     b, _, h, w = depth.shape
     pad = max(kernel_size // 2, 1)
     valid = valid_depth(depth, input_type)
@@ -102,7 +120,7 @@ def _forward(
     g_u = g_v = None
     if not edge_aware:
         g_u, g_v = flat_gradient(img, kernel, kernel_size, inplace=True)
-    n = torch.empty(b, 3, h, w, dtype=depth.dtype)
+    n = torch.empty(b, 3, h, w, dtype=depth.dtype) if out is None else out
     n[:, :, :pad].zero_()
     n[:, :, h - pad :].zero_()
     rows = min(img.rows, max(1, -(-_CHUNK // (b * w))))
