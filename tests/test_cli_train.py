@@ -187,6 +187,13 @@ def test_compare_matrix_table_radar_and_rerun_skips(tmp_path, data_root, capsys,
     argv[argv.index("--epochs") + 1] = "2"
     assert main(argv) == 2
     assert "trained otherwise" in capsys.readouterr().err
+    # nor one of other network options (#10.13): the key is every field that changes the result
+    argv[argv.index("--epochs") + 1] = "1"
+    assert main([*argv, "--model-kwargs", '{"width": 3}']) == 2
+    assert "model_kwargs" in capsys.readouterr().err
+    # per-network backbones: ARCH=BACKBONE pairs, checked against --archs
+    assert main([*argv, "--backbone", "unet=resnet18"]) == 2
+    assert "'unet' is not in --archs" in capsys.readouterr().err
 
 
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys):

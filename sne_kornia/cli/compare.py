@@ -75,6 +75,21 @@ def _run_profile(args: argparse.Namespace) -> int:
     return 0
 
 
+def _backbones(text: str, archs: list[str]) -> dict[str, str]:
+    """``"roadseg=resnet18,fusenet=vgg16_bn"`` -> ``{"roadseg": "resnet18", "fusenet": "vgg16_bn"}``."""
+    out = {}
+    for part in _names(text):
+        arch, sep, backbone = part.partition("=")
+        if not sep or not arch.strip() or not backbone.strip():
+            raise ValueError(
+                f"--backbone: expected ARCH=BACKBONE pairs, e.g. roadseg=resnet18,fusenet=vgg16_bn; got {part!r}"
+            )
+        if arch.strip() not in archs:
+            raise ValueError(f"--backbone: {arch.strip()!r} is not in --archs ({', '.join(archs)})")
+        out[arch.strip()] = backbone.strip()
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     if args.profile is not None:
         return _run_profile(args)
@@ -89,7 +104,12 @@ def run(args: argparse.Namespace) -> int:
     fields = given_fields(args)
     for key in ("recipe", "epochs", "arch", "setup", "run_dir", "runs_root"):
         fields.pop(key, None)
-    rows = compare(args.recipe, archs, setups, out_dir=args.output, epochs=args.epochs or 1, **fields)
+    per_arch = {}
+    if fields.get("backbone") and "=" in fields["backbone"]:
+        per_arch = {a: {"backbone": b} for a, b in _backbones(fields.pop("backbone"), archs).items()}
+    rows = compare(
+        args.recipe, archs, setups, out_dir=args.output, epochs=args.epochs or 1, per_arch=per_arch, **fields
+    )
     if not is_main_process():
         return 0
     print(format_table(rows), end="")

@@ -61,6 +61,14 @@ def _check_budget(run_dir: Path, wanted: TrainConfig) -> None:
         )
 
 
+def _network_of(run_dir: Path) -> dict[str, Any]:
+    """The backbone and network options a cell was trained with (from its config.json), for the table."""
+    path = run_dir / "config.json"
+    cfg = json.loads(path.read_text()) if path.is_file() else {}
+    options = {k: v for k, v in (cfg.get("model_kwargs") or {}).items() if k != "sne"}
+    return {"backbone": cfg.get("backbone"), "options": json.dumps(options, sort_keys=True) if options else ""}
+
+
 def table_rows(
     results: dict[tuple[str, str], dict[str, Any]], archs: Sequence[str], setups: Sequence[str]
 ) -> list[dict[str, Any]]:
@@ -73,6 +81,7 @@ def table_rows(
             row: dict[str, Any] = {
                 "arch": arch,
                 "setup": setup,
+                **_network_of(Path(res["run_dir"])),
                 "split": "test" if res.get("test_metrics") else "val",
                 "best_epoch": res["best_epoch"],
                 "run_dir": res["run_dir"],
@@ -95,7 +104,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         head += [f"Δ{_COLUMNS[m]}" for m in METRIC_NAMES]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(head) - 2)) + "|"]
     for r in rows:
-        cells = [r["arch"], r["setup"]] + [f"{100 * r[m]:.2f}" for m in METRIC_NAMES]
+        network = ", ".join(x for x in (r.get("backbone"), r.get("options")) if x)
+        cells = [f"{r['arch']} ({network})" if network else r["arch"], r["setup"]]
+        cells += [f"{100 * r[m]:.2f}" for m in METRIC_NAMES]
         if has_delta:
             cells += [f"{100 * r[f'delta_{m}']:+.2f}" if f"delta_{m}" in r else "" for m in METRIC_NAMES]
         lines.append("| " + " | ".join(cells) + " |")
@@ -114,6 +125,7 @@ def compare(
     size: tuple[int, int] | str | None = None,
     batch_size: int | None = None,
     progress: bool = True,
+    per_arch: dict[str, dict[str, Any]] | None = None,
     **overrides: Any,
 ) -> list[dict[str, Any]]:
     """Train and test ``archs x setups`` on one recipe with the same epochs / steps, seed and size.
@@ -126,6 +138,8 @@ def compare(
         out_dir: the matrix folder (``runs/``, ``table.md``, ``table.csv``, ``rows.json``, ``radar_*.png``).
         overrides: other :class:`TrainConfig` fields shared by every cell (e.g. ``patience``, ``lr``,
             ``data_root``, ``device``, ``backbone``).
+        per_arch: :class:`TrainConfig` fields of one architecture, e.g. ``{"roadseg": {"backbone": "resnet18"},
+            "unet": {"model_kwargs": {"base_width": 16}}}`` (over ``overrides``).
 
     Returns:
         The table rows (see :func:`table_rows`).
@@ -145,7 +159,25 @@ def compare(
         progress=progress,
         **overrides,
     )
-    cells = [(a, s) for a in archs for s in setups]
+    per_arch = dict(per_arch or {})
+    unknown = sorted(set(per_arch) - set(archs))
+    if unknown:
+        raise ValueError(f"compare: per-architecture settings for {unknown}, which are not in archs {archs}")
+    cells = {}
+    for arch in archs:
+        for setup in setups:
+            run_dir = out / "runs" / f"{arch}-{setup}"
+            fields = {
+                **per_arch.get(arch, {}),
+                "arch": arch,
+                "setup": setup,
+                "run_dir": str(run_dir),
+                "overwrite": True,
+            }
+            cells[(arch, setup)] = (run_dir, dataclasses.replace(base, **fields))
+    # Every kept cell is checked before the first is trained: a mismatch found after hours of training is late.
+    for run_dir, cell in cells.values():
+        _check_budget(run_dir, cell.resolve())
     results: dict[tuple[str, str], dict[str, Any]] = {}
     # One process group for the whole matrix under torchrun (train() reuses it instead of re-creating it).
     info = init_distributed(base.device)
@@ -153,9 +185,7 @@ def compare(
         bar = tqdm(cells, desc="compare", unit="run", disable=not (progress and info.is_main), dynamic_ncols=True)
         for arch, setup in bar:
             bar.set_postfix_str(f"{arch}/{setup}")
-            run_dir = out / "runs" / f"{arch}-{setup}"
-            cell = dataclasses.replace(base, arch=arch, setup=setup, run_dir=str(run_dir), overwrite=True)
-            _check_budget(run_dir, cell.resolve())
+            run_dir, cell = cells[(arch, setup)]
             done = _cell_result(run_dir)
             if done is None:
                 if (run_dir / "last.pt").is_file():
