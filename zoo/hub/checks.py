@@ -84,10 +84,11 @@ def compare_manifest(card: ModelCard, state: Mapping[str, Tensor], path: Path) -
     actual = tensor_manifest(state)
     missing = sorted(set(expected) - set(actual))
     extra = sorted(set(actual) - set(expected))
+    # a damaged card may hold anything in an entry (null, a number): that differs, it is no crash
     differ = [
         f"{k}: card {expected[k]}, file {actual[k]}"
         for k in sorted(set(expected) & set(actual))
-        if list(expected[k]) != list(actual[k])
+        if not isinstance(expected[k], (list, tuple)) or list(expected[k]) != list(actual[k])
     ]
     problems = []
     if missing:
