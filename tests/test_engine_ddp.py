@@ -142,3 +142,49 @@ def test_ddp_validation_scores_every_shard_with_rank0_batchnorm_statistics(tmp_p
     r0, r1 = (json.loads((tmp_path / f"bn_{r}.json").read_text()) for r in (0, 1))
     assert r0["before"] != r1["before"], "each rank's last batches moved its own statistics"
     assert r0["after"] == r1["after"] == r0["before"], "validation used rank 0's statistics on every rank"
+
+
+ALL_NETS_SCRIPT = textwrap.dedent(
+    """
+    import importlib.util, json, os, sys
+    import torch
+    torch.set_num_threads(1)
+    spec = importlib.util.spec_from_file_location("engine_toys", {toys!r})
+    toys = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(toys)
+    sys.path.insert(0, {tests!r})
+    from test_engine_networks import TINY, _cfg, _fusion_setup
+    from pathlib import Path
+    from sne_kornia.engine import train
+    from sne_kornia.engine.distributed import cleanup_distributed, init_distributed
+
+    out = Path({out!r})
+    info = init_distributed("cpu")
+    scores = {{}}
+    for name in sorted(TINY):
+        result = train(_cfg(out, name, _fusion_setup(name), max_steps=1), datasets=toys.toy_sets(4, 2, 2))
+        scores[name] = result.test_metrics["fscore"]
+    if info.rank == 0:
+        (out / "all.json").write_text(json.dumps(scores))
+    cleanup_distributed(info)
+    """
+)
+
+
+@pytest.mark.slow
+def test_every_network_trains_under_ddp(tmp_path, engine_toys_path):
+    """Two gloo processes train each of the zoo's networks one step (its hooks included) and score it."""
+    if not dist.is_available():
+        pytest.skip("torch.distributed is not available in this build")
+    script = tmp_path / "ddp_all.py"
+    tests = str(Path(__file__).resolve().parent)
+    script.write_text(ALL_NETS_SCRIPT.format(toys=str(engine_toys_path), out=str(tmp_path), tests=tests))
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    scores = json.loads((tmp_path / "all.json").read_text())
+    import zoo
+
+    assert set(scores) == set(zoo.list_models()) - {"tiny_engine_net"}  # the zoo's eleven
+    assert all(0.0 <= f <= 1.0 for f in scores.values())
