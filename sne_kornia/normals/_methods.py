@@ -3,8 +3,10 @@ r"""Inverse depth -> normals on the flat layout: the four methods' :math:`n_z` a
 Every method gives, per pixel, :math:`n \propto (n_x \cdot a, n_y \cdot a, z)` with :math:`(n_x, n_y) = (f_x g_u,
 f_y g_v)`, a scale :math:`a` (SNE's :math:`A`; 1 otherwise) and a :math:`z`, plus the sign of :math:`n \cdot P`
 (``facing``); :func:`_orient_and_normalise` turns that into a unit normal with the requested orientation (see
-:mod:`sne_kornia.normals.estimate` for the formulas). Without autograd the ``"tangent"`` method and the finish run
-in cache-sized chunks straight into the output; the other paths use the same functions out-of-place.
+:mod:`sne_kornia.normals.estimate` for the formulas). Without autograd the finish runs in cache-sized chunks
+straight into the output; the other paths use the same functions out-of-place. ``"tangent"`` comes here only for
+ONNX export and ``torch.jit.trace`` (it has its own kernels: :mod:`sne_kornia.normals._tangent` on the CPU,
+:mod:`sne_kornia.normals._device` elsewhere).
 """
 
 from __future__ import annotations
@@ -85,8 +87,45 @@ def normals_from_inverse_depth(
         n = torch.stack((x, y, z_out), dim=1).view(b, 3, img.rows, w)
         return F.pad(n, (0, 0, pad, pad)), _mask(inside, img)
     n = _output(b, h, w, pad, inv)
-    _finish_chunked(img, (n_x, n_y, z, scale, facing, q, ok, inside), orientation, n)
+    finish = _finish_chunked if orientation == "ny_nonpositive" else _finish_float
+    finish(img, (n_x, n_y, z, scale, facing, q, ok, inside), orientation, n)
     return n, _mask(inside, img)
+
+
+@torch.no_grad()
+def _finish_float(img: Flat, per_pixel: tuple[Tensor | None, ...], orientation: str, n: Tensor) -> None:
+    """:func:`_finish_chunked` for the ``"camera"`` and ``"away"`` orientations with float ops only (bool
+    comparisons, ``where`` and ``masked_fill`` cost several float ops each on a CPU), the same numbers.
+
+    With ``live`` 1 where the normal is kept (inside, not degenerate, a 3F2N candidate) and 0 elsewhere, and ``s``
+    the orientation's sign (``1 - 2 [n . P > 0]`` for ``"camera"``): ``factor = s live / sqrt(|.|^2)`` and the
+    optical axis added where inside but not live. ``[x > t]`` is ``sign(max(x - t, 0))``, exact.
+    """
+    body = [n[:, c, img.pad : img.h - img.pad].view(img.b, img.length) for c in range(3)]
+    tiny = torch.finfo(n.dtype).tiny
+    axis = 1.0 if orientation == "away" else -1.0
+    names = "zz qs norm2 live inside ok s factor xy"
+    for lo, hi, buf in Buffers.for_chunks(n, img.length, names).chunks():
+        n_x, n_y, z, scale, facing, q, ok, inside = (None if t is None else t[:, lo:hi] for t in per_pixel)
+        norm2 = _squared_norm(q, z, scale, buf)
+        small = q if scale is None else torch.minimum(q, norm2, out=buf.live)  # norm2 >= q without a scale
+        live = torch.sub(small, tiny, out=buf.live).clamp_min_(0.0).sign_()
+        if ok is not None:
+            live.mul_(buf.ok.copy_(ok))
+        inside_f = buf.inside.copy_(inside)
+        live.mul_(inside_f)
+        # camera: flip where n . P > 0; away: where n . P < 0 (s = 1 - 2 [flip])
+        if orientation == "camera":
+            flip = torch.clamp_min(facing, 0.0, out=buf.s).sign_()
+        else:
+            flip = torch.clamp_max(facing, 0.0, out=buf.s).sign_().neg_()
+        s = flip.mul_(-2.0).add_(1.0)
+        factor = torch.rsqrt(norm2.clamp_min_(tiny), out=buf.factor).mul_(s).mul_(live)
+        xy = factor if scale is None else torch.mul(scale, factor, out=buf.xy)
+        out_x, out_y, out_z = (c[:, lo:hi] for c in body)
+        torch.mul(n_x, xy, out=out_x)
+        torch.mul(n_y, xy, out=out_y)
+        torch.addcmul(inside_f.sub_(live).mul_(axis), z, factor, out=out_z)
 
 
 @torch.no_grad()

@@ -1,6 +1,7 @@
-r"""The CPU inference kernel of the default estimator: ``"tangent"`` normals in cache-sized chunks of rows.
+r"""The CPU kernel of the default estimator: ``"tangent"`` normals in cache-sized chunks of rows, and with the
+``"edge_aware"`` kernel a hand-written backward in the same chunks (:class:`_TangentEdgeAware`).
 
-Without autograd, the whole estimate after the inverse depth (the ``"edge_aware"`` gradient, the tangent-plane
+The whole estimate after the inverse depth (the ``"edge_aware"`` gradient, the tangent-plane
 normal, its normalisation and the mask) runs chunk by chunk, each chunk's temporaries staying in the CPU's cache
 (the work is memory-bound), with float ops only: a comparison into a bool tensor, ``torch.where`` and
 ``masked_fill`` cost several float ops each on a CPU, so masks are products and divisions (by 1, or by 0 into
