@@ -10,8 +10,9 @@ the orientation holds, zeros elsewhere, and finite gradients. Planes (the one su
 exactly) give their normal under every method and kernel.
 
 Known open findings owned by the normals code (not this suite) are fuzzed in their own tests, marked ``xfail``
-until they are fixed: a batch of 0 (#10.3), gradients of depth below ~1e-19 in float32 (#10.5), gradients of
-disparities whose sum overflows, and the paper's SNE / the 3F2N mean on planes (see PLANE_TOL_DEG_F32).
+until they are fixed: gradients of float16 depth of a few millimetres (beyond float16's range), and the paper's
+SNE / the 3F2N mean on planes (see PLANE_TOL_DEG_F32). A batch of 0 (#10.3), tiny depth (#10.5) and huge
+disparities, open findings of the first runs, are fixed and fuzzed as plain properties.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import pytest
 import torch
 from fuzz_support import scaled
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from sne_kornia.normals import SNE, estimate_normals
@@ -258,61 +259,62 @@ def cases(draw, batch=BATCH, min_scale=1e-30):
 @given(case=cases(), grad=st.booleans(), module=st.booleans())
 def test_normals_never_crash_nan_or_lie(case, grad, module, fuzz_tally):
     depth, desc, k, expect, kind, opts, good, user_mask, mask_ok, official = case
-    # open findings, fuzzed in their own tests: tiny depth (#10.5), huge disparity (test_huge_disparity_gradients)
-    grad = grad and not (_has_tiny(depth) or (opts["input_type"] == "disparity" and _has_huge(depth)))
+    # an open finding, fuzzed in its own test: float16 depth whose gradients leave float16's range
+    grad = grad and not _has_tiny(depth)
     _run_case(depth, k, expect, kind, opts, good, user_mask, mask_ok, grad, official, module, fuzz_tally,
               "normals: estimate_normals / SNE")  # fmt: skip
 
 
-#: below these depths d(normals)/d(depth) ~ 1/Z leaves the dtype's range (#10.5; float16's ends at 65504)
-TINY = {torch.float16: 1e-2, torch.bfloat16: 1e-15, torch.float32: 1e-15, torch.float64: 1e-150}
-
-
-def _has_huge(depth: torch.Tensor) -> bool:
-    d = depth.detach().double()
-    return bool(((d > 1e30) & (d < math.inf)).any())
-
-
 def _has_tiny(depth: torch.Tensor) -> bool:
+    """float16 depth below 1e-2: d(normals)/d(depth) ~ 1/Z leaves float16's range (65504)."""
     d = depth.detach().double().abs()
-    return bool(((d > 0) & (d < TINY[depth.dtype])).any())
+    return depth.dtype == torch.float16 and bool(((d > 0) & (d < 1e-2)).any())
 
 
-@pytest.mark.xfail(raises=ZeroDivisionError, strict=False, reason="#10.3: a batch of 0 (normals code, in progress)")
 @given(case=cases(batch=st.just(0)), grad=st.booleans())
 @settings(max_examples=scaled(10))
 def test_an_empty_batch_gives_an_empty_result(case, grad, fuzz_tally):
     depth, desc, k, expect, kind, opts, good, user_mask, mask_ok, official = case
     _run_case(depth, k, expect, kind, opts, good, user_mask, mask_ok, grad, official, False, fuzz_tally,
-              "normals: empty batch (#10.3)")  # fmt: skip
+              "normals: empty batch")  # fmt: skip
 
 
-@pytest.mark.xfail(strict=False, reason="#10.5: d(normals)/d(depth) overflows below ~1e-19 (normals code)")
-@given(
-    scale_dtype=st.sampled_from([(1e-20, torch.float32), (1e-30, torch.float32), (1e-38, torch.float32),
-                                 (1e-3, torch.float16), (1e-200, torch.float64)]),
-    method=st.sampled_from(METHODS),
-    seed=st.integers(0, 99),
-)  # fmt: skip
-@settings(max_examples=scaled(10))
-def test_tiny_depth_gradients(scale_dtype, method, seed, fuzz_tally):
-    scale, dtype = scale_dtype
+def _tiny_case(scale, dtype, method, seed, fuzz_tally, prop):
     g = torch.Generator().manual_seed(seed)
     depth = (scale * (1 + torch.rand(1, 1, 8, 9, generator=g, dtype=torch.float64))).to(dtype).requires_grad_(True)
     k = torch.tensor([[20.0, 0, 4], [0, 20.0, 4], [0, 0, 1]])
     n = estimate_normals(depth, k, method=method)
     assert torch.isfinite(n).all()
     (grad,) = torch.autograd.grad(n.sum(), depth)
-    assert torch.isfinite(grad).all(), f"non-finite gradient at depth scale {scale:g}, {method}"
-    fuzz_tally.record("normals: tiny depth gradients (#10.5)", "defined result")
+    assert torch.isfinite(grad).all(), f"non-finite gradient at depth scale {scale:g} ({dtype}), {method}"
+    fuzz_tally.record(prop, "defined result")
 
 
-@pytest.mark.xfail(strict=False, reason="open finding: the mean of huge disparities overflows (normals code)")
+@given(
+    scale_dtype=st.sampled_from([(1e-20, torch.float32), (1e-30, torch.float32), (1e-38, torch.float32),
+                                 (1e-30, torch.bfloat16), (1e-200, torch.float64), (1e-300, torch.float64)]),
+    method=st.sampled_from(METHODS),
+    seed=st.integers(0, 99),
+)  # fmt: skip
+@settings(max_examples=scaled(10))
+def test_tiny_depth_gradients(scale_dtype, method, seed, fuzz_tally):
+    # #10.5: 1/Z^2 overflowed below ~1e-19 (float32); depth below the smallest one used is now invalid
+    _tiny_case(*scale_dtype, method, seed, fuzz_tally, "normals: tiny depth gradients")
+
+
+@pytest.mark.xfail(strict=False, reason="open finding: float16 depth of 1e-3 m has gradients beyond float16's 65504")
+@given(scale=st.sampled_from([1e-3, 3e-3]), method=st.sampled_from(METHODS), seed=st.integers(0, 99))
+@settings(max_examples=scaled(5))
+@example(scale=1e-3, method="sne", seed=0)  # inf in the first long run
+def test_float16_tiny_depth_gradients(scale, method, seed, fuzz_tally):
+    _tiny_case(scale, torch.float16, method, seed, fuzz_tally, "normals: float16 millimetre depth gradients (open)")
+
+
 @given(top=st.sampled_from([1e30, 1e36, 3e38]), method=st.sampled_from(METHODS), seed=st.integers(0, 99))
 @settings(max_examples=scaled(10))
 def test_huge_disparity_gradients(top, method, seed, fuzz_tally):
-    # the per-image mean that scales inverse depth to O(1) overflows float32 once the sum of disparities does:
-    # the forward pass is finite, its gradients are NaN everywhere
+    # the scale of inverse depth once came from a per-image mean that overflowed float32 with the sum of the
+    # disparities: finite normals, NaN gradients everywhere
     g = torch.Generator().manual_seed(seed)
     disparity = 1e20 * (1 + torch.rand(1, 1, 8, 9, generator=g))
     disparity[0, 0, 4, 4] = top
@@ -322,7 +324,7 @@ def test_huge_disparity_gradients(top, method, seed, fuzz_tally):
     assert torch.isfinite(n).all()
     (grad,) = torch.autograd.grad(n.sum(), disparity)
     assert torch.isfinite(grad).all(), f"non-finite gradient with a disparity of {top:g}, {method}"
-    fuzz_tally.record("normals: huge disparity gradients (open finding)", "defined result")
+    fuzz_tally.record("normals: huge disparity gradients", "defined result")
 
 
 # -- planes: the normal is known exactly --------------------------------------------------------------------------
@@ -361,10 +363,18 @@ def test_planes_give_their_normal(plane, pair, method, input_type, fuzz_tally):
     _plane_case(plane, pair, method, input_type, fuzz_tally, "normals: planes")
 
 
+#: found by this suite: a plane tilted 1e-16 from facing the camera (rare in random draws, so kept as an example)
+_KNOWN_BAD_PLANE = (
+    torch.float64, 12, 12, torch.tensor([[5.0, 0, 0], [0, 5.0, 0], [0, 0, 1.0]], dtype=torch.float64),
+    torch.tensor([1.1997121204657452e-16, 1.868440923775464e-16, -1.0], dtype=torch.float64), 1.0,
+)  # fmt: skip
+
+
 @pytest.mark.xfail(strict=False, reason="open finding: sne / 3f2n-mean on directions of near-constant depth")
 @given(plane=planes(), pair=st.sampled_from(valid_kernel_pairs()), method=st.sampled_from(CANDIDATE_METHODS),
        input_type=st.sampled_from(INPUT_TYPES))  # fmt: skip
 @settings(max_examples=scaled(10))
+@example(plane=_KNOWN_BAD_PLANE, pair=("fd", 3), method="sne", input_type="depth")  # 16.4 deg off in float64
 def test_planes_candidate_methods(plane, pair, method, input_type, fuzz_tally):
     _plane_case(plane, pair, method, input_type, fuzz_tally, "normals: planes, SNE / 3F2N mean (open finding)")
 
