@@ -78,3 +78,21 @@ def test_a_missing_import_is_one_line(tmp_path):
     assert out.returncode == 2
     assert out.stderr.startswith("sne-kornia zoo: error: --import 'no_such_module_here': ModuleNotFoundError")
     assert out.stderr.count("\n") == 1
+
+
+def test_python_users_see_entry_point_networks_too(tmp_path):
+    """zoo.list_models / create_model load the entry-point group on first need, without the command line."""
+    import sys
+
+    root = tmp_path / "plugins"
+    root.mkdir()
+    write_plugins(root)
+    code = (
+        "import zoo; names = zoo.list_models(); assert 'epnet' in names, names; "
+        "m = zoo.create_model('epnet', setup='rgb'); print(type(m.net).__name__)"
+    )
+    env = {**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "EpNet"
+    assert "entry point 'broken'" in out.stderr  # one warning, and the other networks still load

@@ -130,6 +130,12 @@ def register_model(
     return decorator
 
 
+def _plugins() -> None:
+    from zoo.plugins import ensure_entry_points
+
+    ensure_entry_points()
+
+
 def list_models(pattern: str = "*") -> list[str]:
     """Sorted names of the networks matching a shell-style ``pattern`` (case-insensitive); imports none.
 
@@ -137,6 +143,7 @@ def list_models(pattern: str = "*") -> list[str]:
         >>> list_models("*SEG*")
         ['roadseg', 'segnet']
     """
+    _plugins()
     pattern = pattern.lower()
     return sorted(n for n in _MODELS.keys() | _BUILTIN_MODULES.keys() if fnmatch.fnmatchcase(n, pattern))
 
@@ -144,6 +151,8 @@ def list_models(pattern: str = "*") -> list[str]:
 def is_model(name: str) -> bool:
     """Whether ``name`` (case-insensitive) is a registered or built-in network; imports none."""
     key = str(name).lower()
+    if key not in _MODELS and key not in _BUILTIN_MODULES:
+        _plugins()
     return key in _MODELS or key in _BUILTIN_MODULES
 
 
@@ -154,6 +163,8 @@ def get_entry(name: str) -> ModelEntry:
         KeyError: unknown name (the message lists the valid ones).
     """
     key = str(name).lower()
+    if key not in _MODELS and key not in _BUILTIN_MODULES:
+        _plugins()  # a network of another package (entry points), loaded on first need
     if key not in _MODELS and key in _BUILTIN_MODULES:
         importlib.import_module(_BUILTIN_MODULES[key])
         if key not in _MODELS:

@@ -6,50 +6,33 @@ A third-party package registers its networks by declaring, in its ``pyproject.to
     mynet = "my_package.nets"          # a module whose import calls zoo.register_model
     # or: mynet = "my_package.nets:register"   (a function, called with no arguments)
 
-The command line loads every entry point of the group, then each ``--import`` module, before the command runs, so
-``sne-kornia train --arch mynet`` finds the network. An entry point that fails to load is reported on stderr and
-skipped (one broken package does not stop the others); a ``--import`` that fails is an error (it was asked for).
+The zoo loads the group on first need (:mod:`zoo.plugins`); the command line loads it, then each ``--import``
+module, before the command runs, so ``sne-kornia train --arch mynet`` finds the network. An entry point that
+fails to load is reported on stderr and skipped; a ``--import`` that fails is an error (it was asked for).
 """
 
 from __future__ import annotations
 
 import importlib
-import sys
 from collections.abc import Iterable
 
-__all__ = ["ENTRY_POINT_GROUP", "PluginError", "load_entry_points", "load_plugins"]
-
+#: The entry-point group (the same as :data:`zoo.plugins.ENTRY_POINT_GROUP`; not imported from there because the
+#: zoo imports torch, which the command line's parsers must not).
 ENTRY_POINT_GROUP = "sne_kornia.models"
+
+
+def load_entry_points(group: str = ENTRY_POINT_GROUP) -> list[str]:
+    """:func:`zoo.plugins.load_entry_points`, imported when called."""
+    from zoo.plugins import load_entry_points as load
+
+    return load(group)
+
+
+__all__ = ["ENTRY_POINT_GROUP", "PluginError", "load_entry_points", "load_plugins"]
 
 
 class PluginError(ImportError):
     """A module given with ``--import`` could not be imported (the message names it and the cause)."""
-
-
-def load_entry_points(group: str = ENTRY_POINT_GROUP) -> list[str]:
-    """Load the entry points of ``group``; the names loaded, in order. Failures are warned about on stderr.
-
-    A loaded object that is a function is called with no arguments (a ``register()`` hook); a module is only
-    imported (its import registers the networks).
-    """
-    from importlib.metadata import entry_points
-
-    loaded = []
-    for ep in sorted(entry_points(group=group), key=lambda e: e.name):
-        try:
-            obj = ep.load()
-            if callable(obj) and not isinstance(obj, type):
-                obj()
-        except Exception as exc:  # a third-party package's failure must not stop the command line
-            dist = getattr(ep.dist, "name", None) or "an unknown distribution"
-            print(
-                f"warning: entry point {ep.name!r} = {ep.value!r} ({group}, from {dist}) failed to load: "
-                f"{type(exc).__name__}: {exc}",
-                file=sys.stderr,
-            )
-            continue
-        loaded.append(ep.name)
-    return loaded
 
 
 def load_plugins(modules: Iterable[str] = ()) -> None:
