@@ -305,7 +305,7 @@ def test_tiny_depth_gradients(scale_dtype, method, seed, fuzz_tally):
 @pytest.mark.xfail(strict=False, reason="open finding: float16 depth of 1e-3 m has gradients beyond float16's 65504")
 @given(scale=st.sampled_from([1e-3, 3e-3]), method=st.sampled_from(METHODS), seed=st.integers(0, 99))
 @settings(max_examples=scaled(5))
-@example(scale=1e-3, method="sne", seed=0)  # inf in the first long run
+@example(scale=1e-3, method="3f2n-mean", seed=0)  # inf gradients
 def test_float16_tiny_depth_gradients(scale, method, seed, fuzz_tally):
     _tiny_case(scale, torch.float16, method, seed, fuzz_tally, "normals: float16 millimetre depth gradients (open)")
 
