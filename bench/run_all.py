@@ -11,7 +11,15 @@ import sys
 from pathlib import Path
 
 BENCH = Path(__file__).resolve().parent
-SCRIPTS = ("bench_normals.py", "bench_data.py", "bench_synth.py", "param_table.py", "bench_zoo.py", "bench_train_step.py")
+SCRIPTS = (
+    "bench_normals.py",
+    "bench_data.py",
+    "bench_synth.py",
+    "param_table.py",
+    "bench_zoo.py",
+    "bench_train_step.py",
+    "bench_predict.py",
+)
 
 
 def main(argv: list[str]) -> int:

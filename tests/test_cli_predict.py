@@ -149,3 +149,20 @@ def test_images_of_one_name_are_refused(frames, entry, tmp_path, capsys):
     argv = ["predict", "--rgb", str(frames / "rgb"), "--depth", str(frames / "depth"), "--calib", str(frames / "K.txt")]
     assert main([*argv, "--weights", entry, "-o", str(tmp_path / "o"), "--no-progress"]) == 2
     assert "share the name 'a'" in capsys.readouterr().err
+
+
+def test_onnx_runtime_gives_the_eager_maps(frames, entry, tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    eager, onnx = tmp_path / "eager", tmp_path / "onnx"
+    assert main(one_frame(frames, eager, "--weights", entry)) == 0
+    assert main(one_frame(frames, onnx, "--weights", entry, "--runtime", "onnx")) == 0
+    said = capsys.readouterr().out
+    assert ", onnx;" in said and (onnx / "model.onnx").stat().st_size > 1000
+    a = cv2.imread(str(eager / "prob/a.png"), cv2.IMREAD_UNCHANGED).astype(int)
+    b = cv2.imread(str(onnx / "prob/a.png"), cv2.IMREAD_UNCHANGED).astype(int)
+    assert np.abs(a - b).max() <= 1  # the same probabilities to 1/255 (float rounding in another runtime)
+    assert np.array_equal(cv2.imread(str(eager / "normals/a.png")), cv2.imread(str(onnx / "normals/a.png")))
+    args = one_frame(frames, tmp_path / "x", "--weights", entry, "--runtime", "onnx")
+    args[args.index("--device") + 1] = "meta"
+    assert main(args) == 2

@@ -83,6 +83,13 @@ def register(subparsers) -> None:
     add_device(p)
     p.add_argument("--no-normals", dest="normals", action="store_false", help="skip the normal images")
     p.add_argument("--overwrite", action="store_true", help="replace the results of an output folder that has some")
+    p.add_argument(
+        "--runtime",
+        choices=("torch", "onnx"),
+        default="torch",
+        help="torch (eager, inference mode) or onnx: exported to OUT/model.onnx and run by ONNX Runtime on the CPU "
+        "(needs the onnx extra; default: torch)",
+    )
     add_progress(p)
     p.set_defaults(func=run)
 
@@ -118,9 +125,10 @@ def run(args: argparse.Namespace) -> int:
         normals=args.normals,
         overwrite=args.overwrite,
         progress=args.progress,
+        runtime=args.runtime,
     )
     print(
         f"wrote {info['frames']} frame(s) to {info['out']}: {', '.join(info['folders'])} "
-        f"({info['model']}; {info['seconds']:.2f} s, {info['frames_per_second']:.2f} frames/s)"
+        f"({info['model']}, {info['runtime']}; {info['seconds']:.2f} s, {info['frames_per_second']:.2f} frames/s)"
     )
     return 0

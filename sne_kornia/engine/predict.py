@@ -261,20 +261,42 @@ def predict_dataset(
         that of the loop (reading, the network, writing), not of loading the model.
     """
     from sne_kornia.data import collate
-    from sne_kornia.viz import normals_to_rgb
 
     device = torch.device(device)
     out = Path(out_dir)
     _check_out_dir(out, overwrite)
     model = model.to(device).eval()
+    if device.type == "cuda" and isinstance(model, torch.nn.Module):
+        model = model.to(memory_format=torch.channels_last)
     sne = getattr(model, "sne", None) if normals else None
     loader = DataLoader(_Originals(dataset, size), batch_size=batch_size, num_workers=workers, collate_fn=collate)
     folders = {"prob", "label", "overlay"}
-    total, frames, next_line = len(dataset), 0, 0  # type: ignore[arg-type]
+    total = len(dataset)  # type: ignore[arg-type]
     bar = progress and sys.stderr.isatty()
     start = time.perf_counter()
+    with torch.inference_mode():
+        frames = _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start)
+    seconds = time.perf_counter() - start
+    return {
+        "frames": frames,
+        "out": str(out),
+        "folders": sorted(folders),
+        "seconds": seconds,
+        "frames_per_second": frames / seconds if seconds > 0 else float("inf"),
+    }
+
+
+def _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start) -> int:
+    from sne_kornia.viz import normals_to_rgb
+
+    frames, next_line = 0, 0
+    channels_last = device.type == "cuda"  # faster convolutions on GPUs; on CPUs it depends, so it stays off
     for batch in tqdm(loader, desc="predict", disable=not bar, dynamic_ncols=True):
         inputs = {k: batch[k].to(device) for k in ("rgb", "depth", "camera_matrix")}
+        if channels_last:
+            inputs = {
+                k: v.contiguous(memory_format=torch.channels_last) if v.ndim == 4 else v for k, v in inputs.items()
+            }
         ctx, _ = autocast_for(device, amp)
         with ctx:
             logits = model(inputs)
@@ -304,14 +326,7 @@ def predict_dataset(
             rate = frames / max(time.perf_counter() - start, 1e-9)
             print(f"predict: {frames}/{total} frames ({rate:.2f} frames/s)", file=sys.stderr, flush=True)
             next_line = frames + max(1, -(-total // 10))  # about ten lines in all
-    seconds = time.perf_counter() - start
-    return {
-        "frames": frames,
-        "out": str(out),
-        "folders": sorted(folders),
-        "seconds": seconds,
-        "frames_per_second": frames / seconds if seconds > 0 else float("inf"),
-    }
+    return frames
 
 
 def _input_dataset(root: Path, fmt: str, split: str | None) -> Dataset:
@@ -352,6 +367,7 @@ def predict(
     normals: bool = True,
     overwrite: bool = False,
     progress: bool = True,
+    runtime: str = "torch",
 ) -> dict[str, Any]:
     """Predict every frame of a data folder, or of files given one by one, and write the maps under ``out_dir``.
 
@@ -368,10 +384,14 @@ def predict(
         device: default CUDA when available.
         normals: also write the normals of ``sne-*`` models.
         overwrite: replace the results in ``out_dir`` (else a folder with results is refused).
+        runtime: ``torch`` (eager, under ``torch.inference_mode``) or ``onnx``: the model exported at ``size``
+            to ``out_dir/model.onnx`` and run by ONNX Runtime on the CPU (:mod:`sne_kornia.engine.onnx_runtime`).
 
     Returns:
-        see :func:`predict_dataset`, plus ``"model"``: where the model came from.
+        see :func:`predict_dataset`, plus ``"model"``: where the model came from, and ``"runtime"``.
     """
+    if runtime not in ("torch", "onnx"):
+        raise ValueError(f"runtime must be 'torch' or 'onnx', got {runtime!r}")
     if (input_root is None) == (frames is None):
         raise ValueError("give either a data folder (input_root) or frames=(rgb, depth, calib), not both or neither")
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
@@ -390,8 +410,15 @@ def predict(
     size = size or loaded.size
     if size is None:
         raise ValueError(f"{loaded.source} records no network input size: give one (--size HxW)")
+    model_run = loaded.model
+    if runtime == "onnx":
+        if dev.type != "cpu":
+            raise ValueError(f"--runtime onnx runs on the CPU (ONNX Runtime's CPU provider); got --device {dev}")
+        from .onnx_runtime import OnnxModel
+
+        model_run = OnnxModel(loaded.model, Path(out_dir) / "model.onnx", tuple(size))
     info = predict_dataset(
-        loaded.model,
+        model_run,
         dataset,
         out_dir,
         size,
@@ -403,4 +430,4 @@ def predict(
         overwrite=overwrite,
         progress=progress,
     )
-    return {**info, "model": loaded.source}
+    return {**info, "model": loaded.source, "runtime": runtime}
