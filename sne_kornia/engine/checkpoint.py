@@ -125,6 +125,8 @@ def check_finite_state(state: Any, path: str | os.PathLike, *, action: str = "us
     Raises:
         NonFiniteCheckpointError: naming ``path`` and the first non-finite tensor.
     """
+    if action not in ("write", "use"):
+        raise ValueError(f"action must be 'write' or 'use', got {action!r}")
     found = first_non_finite(state)
     if found is None:
         return
