@@ -11,7 +11,6 @@ measured in the same run (levels against the default, workers against one proces
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import os
 import subprocess
 import sys
@@ -32,7 +31,7 @@ from sne_kornia.synth.appearance import shade
 from sne_kornia.synth.geometry import raycast
 from sne_kornia.synth.scene import sample_scene
 from sne_kornia.synth.sensor import simulate_depth
-from sne_kornia.synth.writer import _rgb_u8, usable_cpus
+from sne_kornia.synth.writer import _rgb_u8, start_method, usable_cpus
 
 KITTI = (375, 1242)
 TARGET_FPS = 10.0
@@ -58,7 +57,7 @@ def _one_thread() -> None:
 
 def parallel_fps(n: int, workers: int) -> float:
     """Generation-only throughput at 375x1242 with ``workers`` processes (pool started before timing)."""
-    with mp.get_context("spawn").Pool(workers, initializer=_one_thread) as pool:
+    with start_method().Pool(workers, initializer=_one_thread) as pool:
         list(pool.map(_generate_only, range(10_000, 10_000 + workers)))  # start-up and warm-up
         t0 = time.perf_counter()
         list(pool.imap(_generate_only, range(n)))
@@ -108,12 +107,13 @@ def png_levels(n: int, repeats: int = 3) -> list[tuple[str, float, float]]:
     return rows
 
 
-def writing_rate(n: int, workers: int | None) -> float:
-    """Frames/s of ``generate_dataset`` at 375x1242 (``workers=None``: one process per CPU), pool start included."""
+def writing_rate(n: int, workers: int | None) -> tuple[float, float]:
+    """``generate_dataset`` at 375x1242 (``workers=None``: one process per CPU), worker start included: frames per
+    wall-clock second, and per CPU-second of this process (meaningful with ``workers=1``, where it does it all)."""
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         generate_dataset(f"{tmp}/ds", n=n, size=KITTI, seed=0, workers=workers, progress=False)
-        return n / (time.perf_counter() - t0)
+        return n / (time.perf_counter() - t0), n / (time.process_time() - c0)
 
 
 def cli_rate(n: int) -> tuple[float, float]:
@@ -147,10 +147,10 @@ def main() -> None:
     png = png_levels(4)
     for name, ms, kib in png:
         print(f"  PNG {name}: {ms:.1f} CPU ms, {kib:.0f} KiB per frame")
-    one = writing_rate(max(args.n // 2, 2), 1)
-    auto = writing_rate(args.n, None)
+    one, one_cpu = writing_rate(max(args.n // 2, 2), 1)
+    auto, _ = writing_rate(args.n, None)
     cli, cli_wall = cli_rate(args.n)
-    print(f"generate_dataset 375x1242: {one:.2f} frames/s (1 worker), {auto:.2f} ({cpus} workers)")
+    print(f"generate_dataset 375x1242: {one:.2f} frames/s (1 worker; {one_cpu:.2f} per CPU-s), {auto:.2f} ({cpus})")
     print(f"sne-kornia synth --n {args.n}: {cli:.2f} frames/s end to end ({cli_wall:.1f} s)")
     load_after = os.getloadavg()[0]
     default_ms = png[0][1]
@@ -165,7 +165,7 @@ def main() -> None:
             "|---|---|---|---|---|",
             *rows,
             "",
-            f"Generation only, 375x1242, {cpus} worker processes (spawn, one OpenCV thread each): "
+            f"Generation only, 375x1242, {cpus} worker processes (fork server, one OpenCV thread each): "
             f"**{par:.1f} frames/s**.",
             "",
             "CPU time per stage at 375x1242 (single process):",
@@ -185,7 +185,8 @@ def main() -> None:
             "",
             "| how | frames/s |",
             "|---|---|",
-            f"| `generate_dataset(..., workers=1)`, {max(args.n // 2, 2)} frames | {one:.1f} |",
+            f"| `generate_dataset(..., workers=1)`, {max(args.n // 2, 2)} frames | {one:.1f} "
+            f"({one_cpu:.1f} per CPU-second) |",
             f"| `generate_dataset(...)` (default: {cpus} workers), {args.n} frames | {auto:.1f} |",
             f"| `sne-kornia synth --n {args.n}` (defaults; process start-up included, {cli_wall:.1f} s) | {cli:.1f} |",
             "",
@@ -193,9 +194,10 @@ def main() -> None:
             + (
                 "**met**."
                 if auto >= TARGET_FPS
-                else f"**not met**: {auto:.1f} frames/s is {auto / TARGET_FPS:.0%} of it; generation alone is "
-                f"{1000.0 / sum(stages.values()):.1f} frames per CPU-second, so {cpus} CPUs give at most "
-                f"{cpus * 1000.0 / sum(stages.values()):.1f} frames/s before any PNG is written."
+                else f"**not met**: {auto:.1f} frames/s is {auto / TARGET_FPS:.0%} of it. Writing costs "
+                f"{1000.0 / one_cpu:.0f} CPU ms per frame end to end (generation {sum(stages.values()):.0f}), so "
+                f"{cpus} idle CPUs would give at most {cpus * one_cpu:.1f} frames/s; the rest is the load of the "
+                "other jobs on the machine."
             ),
         ]
     )

@@ -143,7 +143,7 @@ def test_default_workers_use_every_cpu_only_for_big_data_sets(tmp_path, monkeypa
     monkeypatch.setattr(synth_writer, "_map", spy)
     monkeypatch.setattr(synth_writer, "usable_cpus", lambda: 7)
     generate_dataset(tmp_path / "small", n=2, size=TINY, progress=False)
-    monkeypatch.setattr(synth_writer, "SPAWN_WORTH_PIXELS", 2 * TINY[0] * TINY[1])
+    monkeypatch.setattr(synth_writer, "PARALLEL_MIN_PIXELS", 2 * TINY[0] * TINY[1])
     generate_dataset(tmp_path / "big", n=2, size=TINY, progress=False)
     generate_dataset(tmp_path / "forced", n=2, size=TINY, workers=3, progress=False)
     assert seen == [1, 7, 3]

@@ -1,5 +1,6 @@
-"""Shading: albedo with world-space texture, lane markings, sun with hard shadows, headlights and street
-lamps at night, wet-road glare, sky, fog, and camera noise.
+"""Shading: albedo with world-space texture, repair patches and (worn) lane markings; sun with hard shadows and
+the shade of foliage out of view; headlights and street lamps at night; wet ground (in puddles or everywhere:
+darker, with the sun's highlight and the sky mirrored); sky, fog, and camera noise.
 
 Lighting is computed in linear RGB, then exposed and encoded with a gamma of 2 to ``[0, 1]``. Smooth terms
 (sky gradient, veiling glare) are evaluated at a quarter resolution and upsampled; per-pixel terms use
