@@ -61,20 +61,24 @@ class Hits:
     lateral: np.ndarray
 
 
-def surface_t(road: Road, height: float, level: float, g: float, d: np.ndarray) -> np.ndarray:
+def surface_t(
+    road: Road, height: float, level: float, g: float, d: np.ndarray, shared: tuple | None = None
+) -> np.ndarray:
     """Ray parameter of the first hit of ``Y = ground(Z) + level + g * s`` from ``(0, height, 0)`` along ``d``.
 
     The ray's height above the surface is ``f(t) = a t^2 + b t + c`` with ``c = f(0) > 0`` (the camera is above
     every piece): the first root is ``c / q`` where the ray descends (``b < 0``); where it rises it can still
     meet a surface curving up towards it (``a < 0``), at ``q / a``; otherwise (``a >= 0``, ``b >= 0``) never.
+    ``shared``: ``(dz^2, dy - slope dz)`` of ``d`` when the caller solves several pieces on the same rays.
     """
     dx, dy, dz = d
     c = height - level + g * road.x0
     if c <= 0:
         raise ValueError(f"the camera must be above the surface: height {height} <= level {level - g * road.x0}")
+    dz2, b0 = shared if shared is not None else (dz * dz, dy - road.slope * dz)
     a_coef = 0.5 * g * road.curvature - road.vcurve
-    a = a_coef * (dz * dz)
-    b = dy - road.slope * dz - g * dx if g else dy - road.slope * dz
+    a = a_coef * dz2
+    b = b0 - g * dx if g else b0
     with np.errstate(all="ignore"):
         disc = b * b - (4.0 * c) * a
         sq = np.sqrt(disc)  # NaN where disc < 0, which the comparisons below reject
@@ -172,8 +176,9 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
         with np.errstate(invalid="ignore"):
             return t * db[0] - road.centre(t * db[2])
 
+    shared = (db[2] * db[2], b0[band])
     for pid, level, g, region in pieces:
-        t = surface_t(road, h, level, g, db)
+        t = surface_t(road, h, level, g, db, shared)
         s = lateral_at(t)
         if region == "road":
             inside = np.abs(s) <= half
@@ -235,24 +240,28 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
     depth = np.where(sky, 0.0, t_best).astype(d.dtype)
     points = o[:, None, None] + depth * d
     lateral = points[0] - road.centre(points[2])
-    _scene_normals(scene, prim, points, d, normals)
+    _scene_normals(scene, prim, points, d, normals, band)
     semantic = _semantics(scene, objects, rects, prim, lateral)
     return Hits(depth=depth, prim=prim, semantic=semantic, points=points, normals=normals, lateral=lateral)
 
 
-def _scene_normals(scene: Scene, prim: np.ndarray, p: np.ndarray, d: np.ndarray, n: np.ndarray) -> None:
-    """Fill the normals of the ground pieces and curbs into ``n`` (objects' are already there)."""
+def _scene_normals(
+    scene: Scene, prim: np.ndarray, p: np.ndarray, d: np.ndarray, n: np.ndarray, band: slice = slice(None)
+) -> None:
+    """Fill the normals of the ground pieces and curbs into ``n`` (objects' are already there); ground is only
+    looked for in the rows ``band`` (where :func:`raycast` cast the ground)."""
     road = scene.road
-    ground = ((prim >= PRIM_ROAD_RIGHT) & (prim <= PRIM_RIGHT_SIDE)) | (prim == PRIM_ROAD_LEFT)
+    pb, nb, qb = prim[band], n[:, band], p[:, band]
+    ground = ((pb >= PRIM_ROAD_RIGHT) & (pb <= PRIM_RIGHT_SIDE)) | (pb == PRIM_ROAD_LEFT)
     # Gradient of Y - ground(Z) - level - g s(X, Z): (-g, 1, -(slope + 2 vcurve Z) + g curvature Z); it always
     # faces the camera, which sees every piece from above.
     g_left, g_right = road.camber
-    g = np.where(prim == PRIM_ROAD_RIGHT, g_right, np.where(prim == PRIM_ROAD_LEFT, g_left, 0.0)).astype(p.dtype)
-    gz = (-2.0 * road.vcurve) * p[2] - road.slope + road.curvature * g * p[2]
+    g = np.where(pb == PRIM_ROAD_RIGHT, g_right, np.where(pb == PRIM_ROAD_LEFT, g_left, 0.0)).astype(p.dtype)
+    gz = (-2.0 * road.vcurve) * qb[2] - road.slope + road.curvature * g * qb[2]
     inv = 1.0 / np.sqrt(1.0 + g * g + gz * gz)
-    n[0] = np.where(ground, -g * inv, n[0])
-    n[1] = np.where(ground, inv, n[1])
-    n[2] = np.where(ground, gz * inv, n[2])
+    nb[0] = np.where(ground, -g * inv, nb[0])
+    nb[1] = np.where(ground, inv, nb[1])
+    nb[2] = np.where(ground, gz * inv, nb[2])
     curb = (prim == PRIM_LEFT_CURB) | (prim == PRIM_RIGHT_CURB)
     if curb.any():
         cz = -road.curvature * p[2][curb]
