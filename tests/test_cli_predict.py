@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
 import zoo
 from sne_kornia import io
@@ -166,3 +167,28 @@ def test_onnx_runtime_gives_the_eager_maps(frames, entry, tmp_path, capsys):
     args = one_frame(frames, tmp_path / "x", "--weights", entry, "--runtime", "onnx")
     args[args.index("--device") + 1] = "meta"
     assert main(args) == 2
+
+
+def test_non_finite_logits_stop_predict_naming_the_model(frames, tmp_path, tiny_unet, monkeypatch):
+    from sne_kornia.engine import NonFiniteLogitsError
+    from sne_kornia.engine.predict import FrameTriples, predict_dataset
+
+    model = tiny_unet("rgb")
+    monkeypatch.setattr(type(model), "forward", lambda self, *a, **k: torch.full((1, 2, H, W), float("nan")))
+    dataset = FrameTriples(frames / "rgb/a.png", frames / "depth/a.png", frames / "K.txt")
+    with pytest.raises(NonFiniteLogitsError, match="my checkpoint gives non-finite logits for frame"):
+        predict_dataset(model, dataset, tmp_path / "out", (H, W), progress=False, source="my checkpoint")
+    assert not list((tmp_path / "out").rglob("*.png"))
+
+
+def test_checkpoints_are_readable_like_other_outputs(tmp_path):
+    import os
+
+    from sne_kornia.engine import atomic_save
+
+    old = os.umask(0o022)
+    try:
+        path = atomic_save({"w": torch.ones(2)}, tmp_path / "a.pt")
+    finally:
+        os.umask(old)
+    assert (path.stat().st_mode & 0o777) == 0o644  # not mkstemp's 0600

@@ -4,20 +4,32 @@ scores from the best checkpoint), reproducible runs, atomic checkpoints and exac
 from __future__ import annotations
 
 from .build import build_model, model_from_checkpoint
-from .checkpoint import CheckpointError, atomic_save, load_checkpoint
+from .checkpoint import (
+    CheckpointError,
+    CheckpointWriteError,
+    NonFiniteCheckpointError,
+    atomic_save,
+    check_finite_state,
+    load_checkpoint,
+    sweep_stale_temporaries,
+)
 from .config import TrainConfig, parse_size
-from .evaluate import evaluate, evaluate_model
+from .evaluate import NonFiniteLogitsError, evaluate, evaluate_model
 from .register import import_checkpoint, register_run
 from .trainer import NonFiniteLossError, RunResult, Trainer, freespace_loss, resume_config, train
 
 __all__ = [
     "CheckpointError",
+    "CheckpointWriteError",
+    "NonFiniteCheckpointError",
+    "NonFiniteLogitsError",
     "NonFiniteLossError",
     "RunResult",
     "TrainConfig",
     "Trainer",
     "atomic_save",
     "build_model",
+    "check_finite_state",
     "evaluate",
     "evaluate_model",
     "freespace_loss",
@@ -27,5 +39,6 @@ __all__ = [
     "parse_size",
     "register_run",
     "resume_config",
+    "sweep_stale_temporaries",
     "train",
 ]

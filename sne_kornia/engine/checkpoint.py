@@ -201,6 +201,12 @@ def _write_error(exc: BaseException, path: Path, obj: Any) -> CheckpointWriteErr
     )
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)  # read by setting: there is no getter
+    os.umask(mask)
+    return mask
+
+
 def atomic_save(obj: Any, path: str | os.PathLike, *, check_finite: bool = True) -> Path:
     """``torch.save(obj)`` to ``path`` atomically; on any failure ``path`` is untouched and no temp file stays.
 
@@ -231,6 +237,8 @@ def atomic_save(obj: Any, path: str | os.PathLike, *, check_finite: bool = True)
         raise _write_error(exc, path, obj) from exc
     try:
         with os.fdopen(fd, "wb") as f:
+            # mkstemp makes the file 0600; a checkpoint is an output like the others: the umask's permissions
+            os.chmod(tmp, 0o666 & ~_umask())
             if fcntl is not None:
                 fcntl.flock(f.fileno(), fcntl.LOCK_EX)
             torch.save(obj, f)

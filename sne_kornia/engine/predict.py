@@ -248,6 +248,7 @@ def predict_dataset(
     normals: bool = True,
     overwrite: bool = False,
     progress: bool = True,
+    source: str | None = None,
 ) -> dict[str, Any]:
     """Run ``model`` over ``dataset`` at ``size`` and write the maps (see the module docstring) under ``out_dir``.
 
@@ -255,6 +256,11 @@ def predict_dataset(
         size: the network input size ``(H, W)``; the maps are written at each frame's size on disk.
         overwrite: write into a folder that holds results already (else a ValueError names one of them).
         progress: a progress bar on a terminal; a plain line about every tenth of the frames otherwise (logs).
+        source: what the model is, named in errors (e.g. its checkpoint).
+
+    Raises:
+        NonFiniteLogitsError: the model gives a NaN or infinite logit (naming ``source`` and the frames); the
+            maps of the frames before are written, none of that batch.
 
     Returns:
         ``{"frames": n, "out": out_dir, "folders": [...], "seconds": s, "frames_per_second": f}``, the time being
@@ -275,7 +281,8 @@ def predict_dataset(
     bar = progress and sys.stderr.isatty()
     start = time.perf_counter()
     with torch.inference_mode():
-        frames = _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start)
+        source = source or f"the model ({type(model).__name__})"
+        frames = _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start, source)
     seconds = time.perf_counter() - start
     return {
         "frames": frames,
@@ -286,8 +293,10 @@ def predict_dataset(
     }
 
 
-def _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start) -> int:
+def _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start, source) -> int:
     from sne_kornia.viz import normals_to_rgb
+
+    from .evaluate import NonFiniteLogitsError
 
     frames, next_line = 0, 0
     channels_last = device.type == "cuda"  # faster convolutions on GPUs; on CPUs it depends, so it stays off
@@ -301,6 +310,11 @@ def _predict_loop(model, loader, out, device, amp, sne, folders, total, progress
         with ctx:
             logits = model(inputs)
         logits = logits.float()
+        if not torch.isfinite(logits).all():
+            raise NonFiniteLogitsError(
+                f"predict: {source} gives non-finite logits for frame(s) {', '.join(map(str, batch['name']))}; "
+                "nothing was written for them"
+            )
         for i, name in enumerate(batch["name"]):
             h, w = batch["rgb_original"][i].shape[:2]
             prob = F.interpolate(logits[i : i + 1], size=(h, w), mode="bilinear", align_corners=False).softmax(1)[0, 1]
@@ -429,5 +443,6 @@ def predict(
         normals=normals,
         overwrite=overwrite,
         progress=progress,
+        source=loaded.source,
     )
     return {**info, "model": loaded.source, "runtime": runtime}

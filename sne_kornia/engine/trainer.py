@@ -504,6 +504,7 @@ class Trainer:
             channels_last=self.channels_last,
             progress=self._bars,
             desc="validate",
+            source=f"the model being trained ({self.cfg.arch}/{self.cfg.setup}) after epoch {self.epoch}",
         )
 
     def _save(self, improved: bool) -> None:
@@ -629,6 +630,7 @@ class Trainer:
             channels_last=self.channels_last,
             progress=self._bars,
             desc="test",
+            source=f"checkpoint {self.best_path}",
         )
         metrics["epoch"] = int(best["epoch"])
         return metrics
