@@ -14,10 +14,12 @@ from collections.abc import Iterator
 import torch
 from torch import Tensor
 
-# Elements per buffer and step of a chunked kernel with _CACHED_BUFFERS float buffers: together they stay in the
-# L2 cache (6 x 256 KiB of float32). A kernel with other buffers takes proportionally more or fewer elements, never
-# fewer than half: 32768, PyTorch's grain for splitting an op over two threads (see Buffers.for_chunks).
-_CHUNK = 65536
+# Elements per buffer and step of a chunked kernel with _CACHED_BUFFERS float buffers (6 x 512 KiB of float32,
+# within the 2 x 2 MiB L2 of the benchmark machine). A kernel with other buffers takes proportionally more or
+# fewer elements, never fewer than half: 65536, twice PyTorch's grain for splitting an op over two threads (see
+# Buffers.for_chunks). Larger than the cache alone would ask: each op is a parallel region, and on the shared
+# machine fewer chunks made SNE faster (65536 -> 131072: 3.4 -> 2.3 x the default estimator's time, load 4-5).
+_CHUNK = 131072
 _CACHED_BUFFERS = 6
 
 # (du, dv) of one neighbour of each opposite pair; the other one is (-du, -dv).

@@ -26,9 +26,11 @@ from sne_kornia.normals._device import INVERSE_DEPTH_FLOOR, scale_inverse_depth,
 from sne_kornia.normals._flat import Flat, window_all
 from sne_kornia.normals.kernels import EDGE_AWARE_RELATIVE, flat_gradient
 
-# Elements per chunk, rounded to whole rows: about 16 float buffers of this size and the chunk's inputs and
-# outputs stay within the L2 caches (tuned on the 2-core benchmark machine at 1242x375).
-_CHUNK = 49152
+# Elements per chunk, rounded to whole rows (80 rows at 1242 columns). Measured on the shared 2-core benchmark
+# machine at 1242x375: chunks of 24k-49k elements (all buffers in L2) are best on an idle core, but each op is a
+# parallel region, and when other work shares the cores fewer, larger chunks win (0.69 x OpenCV's time against
+# 0.88 at 49152, 2 threads, load 4); 98304 is within noise of the best in both regimes.
+_CHUNK = 98304
 
 
 def tangent_cpu(
