@@ -206,8 +206,15 @@ class SegmentationModel(nn.Module):
         return depth
 
     def _normals(self, depth: Tensor, camera_matrix: object) -> Tensor:
+        given = camera_matrix
         camera_matrix = _check_camera_matrix(camera_matrix, depth.shape[0], depth.device)
         if depth.shape[0] == 0:  # nothing to estimate (and the SNE needs at least one sample)
+            from sne_kornia.normals.checks import check_camera_matrix
+
+            # ... but a matrix the SNE would refuse is refused here too, whatever the batch size
+            given = torch.as_tensor(given).reshape(-1, 3, 3)
+            if given.shape[0]:
+                check_camera_matrix(given[:1], 1, depth.dtype)
             return depth.new_zeros(0, 3, *depth.shape[-2:])
         return normals_for_network(self.sne, depth, camera_matrix)
 
@@ -282,6 +289,10 @@ class SegmentationModel(nn.Module):
     ) -> Tensor:
         x, aux = self.prepare_inputs(batch, rgb=rgb, depth=depth, camera_matrix=camera_matrix)
         height, width = x.shape[-2:]
+        if height == 0 or width == 0:
+            raise ValueError(
+                f"the inputs (rgb / depth) are {height}x{width} pixels: height and width must be at least 1"
+            )
         if x.shape[0] == 0 and self.num_classes is not None:
             return self._empty(x, height, width)
         d = self.size_divisor

@@ -147,8 +147,8 @@ def test_models_never_crash_or_give_nan(case, fuzz_tally):
         raise AssertionError(f"crash ({why}): {type(exc).__name__}: {exc}") from exc
     finally:
         model.eval()
-    # an empty batch runs no SNE, so a camera matrix of bad values passes (open finding, zoo/model.py)
-    value_only = b == 0 and what.split(" K")[0] in ("singular", "non-finite", "overflow")
+    # an empty batch runs no SNE, but its camera matrix is still checked (was an open finding, zoo/model.py)
+    value_only = False
     assert expect == VALID or value_only, f"accepted an input the contract refuses ({why})"
     assert logits.shape == (b, model.num_classes, h, w), why
     assert torch.isfinite(logits).all(), f"non-finite logits: {why}"
@@ -160,7 +160,6 @@ def test_models_never_crash_or_give_nan(case, fuzz_tally):
     fuzz_tally.record("models: SegmentationModel forward", "defined result")
 
 
-@pytest.mark.xfail(strict=False, reason="open finding (zoo/model.py): an image of height or width 0 crashes")
 @given(pair=st.sampled_from(PAIRS), size=st.sampled_from([(0, 8), (8, 0), (0, 0)]), b=st.integers(1, 2))
 @settings(max_examples=scaled(3))
 def test_an_empty_image_is_refused(pair, size, b, fuzz_tally):
@@ -168,7 +167,7 @@ def test_an_empty_image_is_refused(pair, size, b, fuzz_tally):
     inputs = {"rgb": torch.rand(b, 3, *size), "depth": torch.ones(b, 1, *size), "camera_matrix": torch.eye(3)}
     with pytest.raises(ValueError, match="rgb|depth"):
         model(**{key: inputs[key] for key in SETUP_NEEDS[pair[1]]})
-    fuzz_tally.record("models: an empty image (open finding)", "clear error")
+    fuzz_tally.record("models: an empty image", "clear error")
 
 
 @pytest.mark.parametrize(("name", "setup"), PAIRS[:1])
