@@ -189,3 +189,14 @@ def test_a_cell_in_training_elsewhere_is_not_trained_twice(tmp_path):
         with pytest.raises(RuntimeError, match="being trained by another process"):
             run_cell(profile, cell, tmp_path, manifest)
     assert not (folder / "last.pt").exists()
+
+
+def test_data_of_another_generator_version_is_refused(tmp_path):
+    from sne_kornia.engine.comparison import prepare_data
+
+    profile = tiny_profile()
+    manifest = prepare_data(profile, tmp_path, progress=False)
+    path = tmp_path / "data" / "manifest.json"
+    path.write_text(json.dumps({**manifest, "generator": "1.0"}))
+    with pytest.raises(ValueError, match="version '1.0' of the scene generator"):
+        prepare_data(profile, tmp_path, progress=False)
