@@ -140,7 +140,7 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
     text = doc.read_text()
     assert "in-distribution test" in text and "lighting-shift test" in text
     assert "| unet | sne-depth | 2 |" in text
-    assert "Cells not run yet" in text and "roadseg resnet18 none/sne-rgbd/s0" in text
+    assert "Cells not run yet" in text and "ablation roadseg resnet18 none: sne-rgbd/s0" in text
     figs = tmp_path / "doc" / "comparison"
     for name in ("delta_fscore.png", "sheet_unet.png", "radar_unet_test.png", "radar_unet_shift.png"):
         assert (figs / name).stat().st_size > 1000, name

@@ -33,6 +33,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--report-only", action="store_true", help="--profile: rebuild the report from the cache only")
     p.add_argument("--no-pictures", action="store_true", help="--profile: the report without pictures")
+    p.add_argument("--note", default=None, help="--profile: a paragraph about this sitting for the report")
     p.add_argument("--recipe", default=None, help="without --profile: kitti, synthia, r2d, synthetic")
     p.add_argument("--archs", default=None, help="comma-separated zoo names, e.g. roadseg,fusenet")
     p.add_argument("--setups", default="rgbd,sne-rgbd", help="without --profile: setups (default rgbd,sne-rgbd)")
@@ -70,6 +71,7 @@ def _run_profile(args: argparse.Namespace) -> int:
         kitti_frame=args.kitti_frame,
         wall_time_s=None if args.report_only else time.perf_counter() - start,
         pictures=not args.no_pictures,
+        note=args.note,
     )
     print(f"report: {doc}")
     return 0

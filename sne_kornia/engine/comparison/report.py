@@ -8,6 +8,7 @@ and its cells are fixed before; the best checkpoint of a cell is chosen on its v
 from __future__ import annotations
 
 import json
+import os
 import platform
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,16 @@ def collect(profile: Profile, out: Path, cells: list[Cell]) -> tuple[list[dict[s
         else:
             missing.append(cell)
     return done, missing
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _pm(row: Row, key: str, signed: bool = False) -> str:
@@ -121,6 +132,7 @@ def write_report(
     kitti_frame: str | Path | None = None,
     wall_time_s: float | None = None,
     pictures: bool = True,
+    note: str | None = None,
 ) -> Path:
     """Write the study's Markdown report (default ``OUT/comparison.md``) and its pictures beside it.
 
@@ -131,6 +143,7 @@ def write_report(
         kitti_frame: a folder with ``rgb.png``, ``depth_u16.png``, ``camera_matrix.txt`` (the real KITTI frame of
             ``../shared``) to show the models on; skipped when absent.
         wall_time_s: the sitting's wall time, if known (the cells' own times are summed in any case).
+        note: a paragraph about this sitting (e.g. what else ran on the machine), printed under the header.
     """
     import torch
 
@@ -149,8 +162,8 @@ def write_report(
         f"# With and without SNE: the `{profile.name}` profile",
         "",
         f"Written by `sne-kornia compare --profile {profile.name}` from its cache ({len(records)} of "
-        f"{len(planned)} planned cells done). Machine: {platform.processor() or platform.machine()}, "
-        f"{torch.get_num_threads()} threads here; cells ran with {threads} thread(s) each; torch {torch.__version__}. "
+        f"{len(planned)} planned cells done). Machine: {_cpu_name()}, {os.cpu_count()} CPUs; each cell ran with "
+        f"{', '.join(map(str, threads))} thread(s); torch {torch.__version__}. "
         f"Training and scoring time summed over cells: {train_s / 3600:.2f} h"
         + (f"; wall time of the sitting {wall_time_s / 3600:.2f} h" if wall_time_s else "")
         + ".",
@@ -162,9 +175,13 @@ def write_report(
         f"{profile.data.shift_frames} frames of {', '.join(profile.data.shift_conditions)} (seed "
         f"{profile.data.seed + 1}) as the lighting-shift test, never trained or validated on.",
         "",
+        *([f"**This sitting**: {note}", ""] if note else []),
         f"**Budget**: {profile.budget_note}; "
         + ", ".join(f"{k}={v}" for k, v in profile.train.items())
-        + ". The best checkpoint of each cell is chosen on its validation F-score; no ImageNet weights.",
+        + ". The best checkpoint of each cell is chosen on its validation F-score; no ImageNet weights. The "
+        "training settings were fixed before any cell of the study ran, from validation scores only (pilot runs on "
+        "the validation split, and the AdamW one-cycle settings that made U-Net and FuseNet learn in 300 steps): "
+        "the test splits played no part in them.",
         "",
         "**Networks**: "
         + "; ".join(f"{a} ({s.describe()}: {', '.join(st)})" for a, (s, st) in profile.networks.items())
@@ -185,8 +202,16 @@ def write_report(
             lines += [f"## RoadSeg ablation (the paper's Table 3): {_COND_TITLE[cond]}", ""]
             lines += [format_rows(ablation, cond, variant_column=True) if ablation else "no ablation cell done yet.\n"]
     if missing:
-        names = ", ".join(f"{c.arch}{' ' + c.variant if c.variant else ''}/{c.setup}/s{c.seed}" for c in missing)
-        lines += ["## Cells not run yet", "", f"{len(missing)} planned cells have no result yet: {names}.", ""]
+        by_net: dict[str, list[str]] = {}
+        for c in missing:
+            by_net.setdefault(f"{c.table} {c.label}", []).append(f"{c.setup}/s{c.seed}")
+        names = "; ".join(f"{k}: {', '.join(v)}" for k, v in by_net.items())
+        lines += [
+            "## Cells not run yet",
+            "",
+            f"{len(missing)} planned cells have no result yet (the same command continues the study): {names}.",
+            "",
+        ]
     if records:
         speed = {}
         for r in records:
