@@ -146,14 +146,17 @@ def test_ddp_validation_scores_every_shard_with_rank0_batchnorm_statistics(tmp_p
 
 ALL_NETS_SCRIPT = textwrap.dedent(
     """
-    import importlib.util, json, os, sys
+    import importlib.util, json, os
     import torch
     torch.set_num_threads(1)
     spec = importlib.util.spec_from_file_location("engine_toys", {toys!r})
     toys = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(toys)
-    sys.path.insert(0, {tests!r})
-    from test_engine_networks import TINY, _cfg, _fusion_setup
+    # the tiny configurations of every network, loaded by path like the toys (a torchrun worker is not pytest)
+    spec = importlib.util.spec_from_file_location("engine_networks", {networks!r})
+    nets = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(nets)
+    TINY, _cfg, _fusion_setup = nets.TINY, nets._cfg, nets._fusion_setup
     from pathlib import Path
     from sne_kornia.engine import train
     from sne_kornia.engine.distributed import cleanup_distributed, init_distributed
@@ -177,8 +180,8 @@ def test_every_network_trains_under_ddp(tmp_path, engine_toys_path):
     if not dist.is_available():
         pytest.skip("torch.distributed is not available in this build")
     script = tmp_path / "ddp_all.py"
-    tests = str(Path(__file__).resolve().parent)
-    script.write_text(ALL_NETS_SCRIPT.format(toys=str(engine_toys_path), out=str(tmp_path), tests=tests))
+    networks = str(Path(__file__).resolve().parent / "test_engine_networks.py")
+    script.write_text(ALL_NETS_SCRIPT.format(toys=str(engine_toys_path), out=str(tmp_path), networks=networks))
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
