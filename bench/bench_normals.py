@@ -415,7 +415,7 @@ def _previous_accuracy() -> str | None:
     parts = section.split("\n\n", 2)  # title, "Written by ..." line, body
     if len(parts) < 3 or "### Speed" not in parts[2]:
         return None
-    return parts[2].split("### Speed", 1)[0].strip()
+    return parts[2].split("### Targets", 1)[0].split("### Speed", 1)[0].strip()
 
 
 def main(argv: list[str] | None = None) -> int:
