@@ -140,7 +140,7 @@ def test_resume_uses_and_records_the_new_learning_rate(tmp_path, toy_sets):
 
 
 def test_warmup_then_cosine_schedule():
-    from sne_kornia.engine.trainer import _lr_lambda
+    from sne_kornia.engine.optim import lr_lambda as _lr_lambda
 
     cfg = TrainConfig(arch="unet", setup="rgb", schedule="cosine", warmup_steps=10, lr=1.0)
     f = _lr_lambda(cfg, total_steps=110, steps_per_epoch=10)

@@ -9,6 +9,9 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from torch import nn
+
 __all__ = ["MetricsLog", "read_jsonl"]
 
 
@@ -105,3 +108,22 @@ class MetricsLog:
     def close(self) -> None:
         if self._tb is not None:
             self._tb.close()
+
+
+def prediction_overlays(model: nn.Module, batch: dict[str, Any], frames: int = 2) -> dict[str, np.ndarray]:
+    """TP / FN / FP overlays (green / red / blue, ``(H, W, 3)`` uint8) of the first frames of ``batch``, for
+    TensorBoard; the model is run in eval mode and left in the mode it was in."""
+    import torch
+
+    from .predict import overlay_errors
+
+    was_training = model.training
+    model.eval()
+    with torch.inference_mode():
+        pred = model(batch).argmax(1) == 1
+    model.train(was_training)
+    images = {}
+    for i in range(min(frames, pred.shape[0])):
+        rgb = (batch["rgb"][i].float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+        images[f"frame{i}"] = overlay_errors(rgb, pred[i].cpu().numpy(), batch["label"][i].cpu().numpy())
+    return images

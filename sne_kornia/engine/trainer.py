@@ -1,8 +1,8 @@
 """The training loop: the paper's protocol, reproducible, resumable, crash-safe, and DDP-ready.
 
-A run folder holds ``config.json`` (the resolved configuration), ``last.pt`` and ``best.pt`` (atomic
-checkpoints), ``metrics.jsonl`` / ``metrics.csv`` (one record per epoch), ``result.json`` (best epoch,
-validation and test scores) and ``tb/`` when TensorBoard is installed.
+A run folder holds ``config.json`` (the resolved configuration), ``last.pt`` and ``best.pt`` (atomic checkpoints),
+``metrics.jsonl`` / ``.csv`` (one record per epoch), ``result.json`` (best epoch, validation and test scores) and
+``tb/`` when TensorBoard is installed. Its pieces: :mod:`.runs` (folder, data, model), :mod:`.optim` (loss, lr).
 
 Reproducibility: each epoch's randomness (data order, augmentation, worker seeds) is a function of
 ``(seed, epoch, rank)`` only, set at the start of the epoch, and checkpoints are written at epoch ends, so a run
@@ -16,164 +16,31 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import torch
-import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 from torch.utils.data import Dataset
 from tqdm.auto import tqdm
 
-from sne_kornia.metrics import IGNORE_INDEX
-
-from .build import build_model
-from .checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint, sweep_stale_temporaries
+from .checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint
 from .config import TrainConfig
-from .distributed import DistInfo, barrier, cleanup_distributed, init_distributed, on_main
+from .distributed import DistInfo, barrier, cleanup_distributed, init_distributed
 from .evaluate import evaluate_model
 from .loaders import ResizeSample, TransformedDataset, make_eval_loader, make_train_loader, seed_everything, to_device
-from .logs import MetricsLog
+from .logs import MetricsLog, prediction_overlays
+from .optim import NonFiniteLossError, apply_settings, freespace_loss, lr_lambda, make_optimizer
 from .precision import autocast_for
+from .runs import RunResult, make_augmentation, resume_config, run_datasets, run_model, settle_run_dir
 
 __all__ = ["NonFiniteLossError", "RunResult", "Trainer", "freespace_loss", "resume_config", "train"]
 
 
-class NonFiniteLossError(FloatingPointError):
-    """The training loss became NaN or infinite; the run stopped and its last good checkpoint is kept."""
-
-
-@dataclass
-class RunResult:
-    """What a finished run produced."""
-
-    run_dir: Path
-    best_epoch: int
-    best_checkpoint: Path
-    last_checkpoint: Path
-    val_metrics: dict[str, Any]
-    test_metrics: dict[str, Any] | None
-    epochs_run: int
-    stopped_early: bool
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        for key in ("run_dir", "best_checkpoint", "last_checkpoint"):
-            d[key] = str(d[key])
-        return d
-
-
-def freespace_loss(logits: Tensor, label: Tensor, ignore_index: int = IGNORE_INDEX) -> Tensor:
-    """Cross-entropy averaged over the non-ignored pixels, in float32.
-
-    Unlike ``F.cross_entropy(reduction="mean")`` a batch without any valid pixel gives 0, not NaN (0 / 0), so the
-    NaN guard only trips on real divergence.
-    """
-    total = F.cross_entropy(logits.float(), label, ignore_index=ignore_index, reduction="sum")
-    valid = (label != ignore_index).sum().clamp_min(1)
-    return total / valid
-
-
-def _decay(cfg: TrainConfig, total_steps: int, steps_per_epoch: int):
-    if cfg.schedule == "none":
-        return lambda step: 1.0
-    if cfg.schedule == "poly":
-        return lambda step: max(0.0, 1.0 - step / max(1, total_steps)) ** cfg.poly_power
-    if cfg.schedule == "cosine":
-        return lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step, total_steps) / max(1, total_steps)))
-    if cfg.schedule == "step":
-        return lambda step: cfg.gamma ** (step // max(1, steps_per_epoch * cfg.step_epochs))
-    raise ValueError(f"unknown schedule {cfg.schedule!r}")
-
-
-_WARMUP_START = 0.01  # warm-up starts at lr / 100
-
-
-def _lr_lambda(cfg: TrainConfig, total_steps: int, steps_per_epoch: int):
-    """The learning-rate factor of each optimiser step: linear warm-up, then the schedule over the steps left."""
-    warm = cfg.warmup_steps
-    decay = _decay(cfg, max(1, total_steps - warm), steps_per_epoch)
-    if warm <= 0:
-        return decay
-
-    def factor(step: int) -> float:
-        if step < warm:
-            return _WARMUP_START + (1.0 - _WARMUP_START) * step / warm
-        return decay(step - warm)
-
-    return factor
-
-
-#: Host synchronisations (finite-loss check, progress bar) happen every this many steps, not at each one.
-_SYNC_EVERY = 10
-
-
 #: Checkpoint entries only a resumed run needs (best.pt leaves them out).
 _RESUME_ONLY = ("optimizer", "scheduler", "scaler")
-
-
-def _make_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
-    if cfg.optimizer == "adamw":
-        return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
-
-
-def _init_shared_layers(model: nn.Module, cfg: TrainConfig) -> tuple[int, int]:
-    """Give ``model`` the initial weights of the same network built for ``cfg.init_shared_from`` (same seed)
-    wherever both have a tensor of the same name and shape; returns ``(tensors copied, tensors in model)``.
-
-    A with-SNE run and its partner then start from the same shared layers: only the layers whose shape depends
-    on the input (e.g. the first convolution of the depth stream: 1 channel of depth vs 3 of normals) differ.
-    """
-    kwargs = dict(cfg.model_kwargs)
-    if not cfg.init_shared_from.startswith("sne"):
-        kwargs.pop("sne", None)
-    seed_everything(cfg.seed)
-    partner = build_model(dataclasses.replace(cfg, setup=cfg.init_shared_from, model_kwargs=kwargs), with_weights=False)
-    theirs = partner.state_dict()
-    mine = model.state_dict()
-    shared = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
-    model.load_state_dict(shared, strict=False)
-    return len(shared), len(mine)
-
-
-def _default_run_dir(cfg: TrainConfig) -> Path:
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
-    base = Path(cfg.runs_root) / (cfg.recipe or "custom") / f"{cfg.arch}-{cfg.setup}-{stamp}"
-    path, k = base, 1
-    while path.exists():
-        k += 1
-        path = base.with_name(f"{base.name}-{k}")
-    return path
-
-
-def _prepare_run_dir(cfg: TrainConfig) -> Path:
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else _default_run_dir(cfg)
-    if run_dir.exists() and any(run_dir.iterdir()) and not cfg.overwrite:
-        raise ValueError(
-            f"run folder {run_dir} already exists and is not empty; pass --resume {run_dir} to continue it "
-            "or --overwrite to start it again"
-        )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    sweep_stale_temporaries(run_dir)  # a killed run's half-written checkpoints
-    if cfg.overwrite:
-        for name in ("best.pt", "last.pt", "metrics.jsonl", "metrics.csv", "result.json"):
-            (run_dir / name).unlink(missing_ok=True)
-    return run_dir
-
-
-def resume_config(run_dir: str | Path, **overrides: Any) -> TrainConfig:
-    """The saved configuration of a run, with ``overrides`` (e.g. ``epochs=`` to extend it) applied.
-
-    Extending ``epochs`` of a run with a decaying schedule (poly, cosine) stretches the schedule's horizon from
-    the resumed step on; with the paper's constant learning rate nothing else changes.
-    """
-    cfg = TrainConfig.load(Path(run_dir) / "config.json")
-    cfg = dataclasses.replace(cfg, **overrides)
-    cfg.run_dir = str(run_dir)
-    return cfg
+#: Host synchronisations (finite-loss check, progress bar) happen every this many steps, not at each one.
+_SYNC_EVERY = 10
 
 
 class Trainer:
@@ -207,63 +74,16 @@ class Trainer:
 
             check_can_register(cfg.register_as, overwrite=cfg.overwrite)
 
-        if datasets is None:
-            if cfg.recipe is None:
-                raise ValueError("give a recipe (cfg.recipe) or the data sets (datasets={'train': ..., 'val': ...})")
-            from sne_kornia.engine.recipes import get_recipe
-
-            recipe = get_recipe(cfg.recipe)
-            # A recipe may generate its data: rank 0 does it (or fails) before the other ranks read it.
-            built: dict[str, Any] = {}
-
-            def build() -> None:  # returns nothing: only success or the error travels to the other ranks
-                built["sets"] = recipe.datasets(cfg.data_root, cfg.val_fraction, cfg.test_fraction)
-
-            on_main(build)
-            datasets = (
-                built["sets"] if self.main else recipe.datasets(cfg.data_root, cfg.val_fraction, cfg.test_fraction)
-            )
-        datasets = {k: (v if v is not None and len(v) > 0 else None) for k, v in datasets.items()}
-        if datasets.get("train") is None:
-            raise ValueError("the training data set is missing or empty (datasets['train'])")
+        datasets = run_datasets(cfg, self.main, datasets)
         resize = ResizeSample(cfg.size)
         self.datasets = {k: (TransformedDataset(v, resize) if v is not None else None) for k, v in datasets.items()}
 
-        # The run folder: rank 0 decides and creates it; every rank learns its name.
-        if resume is not None:
-            run_dir = Path(resume)
-            if not (run_dir / "last.pt").is_file():
-                raise FileNotFoundError(f"cannot resume: {run_dir / 'last.pt'} not found")
-            if self.main:
-                sweep_stale_temporaries(run_dir)
-        else:
-            run_dir = on_main(lambda: str(_prepare_run_dir(cfg)))
-        self.run_dir = Path(run_dir)
+        self.run_dir = settle_run_dir(cfg, self.main, resume)
         self.cfg.run_dir = str(self.run_dir)
         self.last_path = self.run_dir / "last.pt"
         self.best_path = self.run_dir / "best.pt"
 
-        seed_everything(cfg.seed)
-        # A resumed run takes its weights from last.pt: the initial weight files need not exist any more.
-        self.model = build_model(cfg, with_weights=resume is None)
-        self.shared_init: tuple[int, int] | None = None
-        if resume is None and cfg.init_shared_from is not None:
-            self.shared_init = _init_shared_layers(self.model, cfg)
-        seed_everything(cfg.seed)  # the same random state after the model, however many models were built
-        self.model = self.model.to(self.device)
-        if self.channels_last:
-            self.model = self.model.to(memory_format=torch.channels_last)
-        self.ddp_model: nn.Module = self.model
-        if info.distributed:
-            if cfg.sync_bn:
-                if self.device.type != "cuda":
-                    raise ValueError("sync_bn needs CUDA devices (torch's SyncBatchNorm does not run on the CPU)")
-                self.model = nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
-            ids = [self.device.index] if self.device.type == "cuda" else None
-            self.ddp_model = nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
-
-        if cfg.compile:
-            self.ddp_model = torch.compile(self.ddp_model)
+        self.model, self.ddp_model, self.shared_init = run_model(cfg, info, resume is None, self.channels_last)
         min_batch = max(2, int(getattr(self.model, "min_train_batch", 1)))
         self.train_loader = make_train_loader(
             self.datasets["train"], cfg.batch_size, info, cfg.seed, cfg.workers, min_batch=min_batch
@@ -286,13 +106,13 @@ class Trainer:
             cfg.epochs = math.ceil(cfg.max_steps / self.steps_per_epoch)
         self.total_steps = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * self.steps_per_epoch
 
-        self.optimizer = _make_optimizer(self.model, cfg)
+        self.optimizer = make_optimizer(self.model, cfg)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, _lr_lambda(cfg, self.total_steps, self.steps_per_epoch)
+            self.optimizer, lr_lambda(cfg, self.total_steps, self.steps_per_epoch)
         )
         _, self.amp_dtype = autocast_for(self.device, cfg.amp)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
-        self.augmentation = self._make_augmentation() if cfg.augment else None
+        self.augmentation = make_augmentation(cfg, self.device) if cfg.augment else None
 
         self.epoch = 0  # completed epochs
         self.step = 0
@@ -318,32 +138,6 @@ class Trainer:
     def _bars(self) -> bool:
         """Progress bars: asked for, on the main process, and stderr is a terminal."""
         return bool(self.cfg.progress and self.main and sys.stderr.isatty())
-
-    def _prediction_images(self, frames: int = 2) -> dict[str, Any]:
-        """TP / FN / FP overlays (green / red / blue) of the first validation frames, for TensorBoard."""
-        from .predict import overlay_errors
-
-        batch = to_device(next(iter(self.val_loader)), self.device, self.channels_last)
-        was_training = self.model.training
-        self.model.eval()
-        with torch.inference_mode():
-            pred = self.model(batch).argmax(1) == 1
-        self.model.train(was_training)
-        images = {}
-        for i in range(min(frames, pred.shape[0])):
-            rgb = (batch["rgb"][i].float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255 + 0.5).astype("uint8")
-            images[f"frame{i}"] = overlay_errors(rgb, pred[i].cpu().numpy(), batch["label"][i].cpu().numpy())
-        return images
-
-    def _make_augmentation(self) -> nn.Module:
-        try:
-            from sne_kornia.data.augment import RoadAugmentation
-        except ImportError as exc:
-            raise ValueError(
-                f"augment=True needs sne_kornia.data.augment.RoadAugmentation ({exc}); "
-                "pass --no-augment to train without augmentation"
-            ) from exc
-        return RoadAugmentation(size=self.cfg.size).to(self.device)
 
     def _epoch_seed(self, epoch: int) -> int:
         return (self.cfg.seed * 1_000_003 + epoch * 7_919 + self.info.rank * 104_729) % 2**63
@@ -384,17 +178,7 @@ class Trainer:
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
-        # The optimiser settings given now are the ones used from here on (and the ones recorded): the
-        # loaded state would otherwise keep the saved learning rate while config.json shows the new one.
-        self.scheduler.base_lrs = [self.cfg.lr for _ in self.optimizer.param_groups]
-        factor = self.scheduler.lr_lambdas[0](int(ckpt["step"]))
-        for group in self.optimizer.param_groups:
-            group["initial_lr"] = self.cfg.lr
-            group["lr"] = self.cfg.lr * factor
-            group["weight_decay"] = self.cfg.weight_decay
-            if "momentum" in group:
-                group["momentum"] = self.cfg.momentum
-        self.scheduler._last_lr = [g["lr"] for g in self.optimizer.param_groups]
+        apply_settings(self.optimizer, self.scheduler, self.cfg, int(ckpt["step"]))
         if ckpt.get("scaler"):
             self.scaler.load_state_dict(ckpt["scaler"])
         self.epoch = int(ckpt["epoch"])
@@ -586,7 +370,8 @@ class Trainer:
                     flush=True,
                 )
             if self.log is not None and self.log.tensorboard and self.val_loader is not None:
-                self.log.log_images("val", self._prediction_images(), self.step)
+                batch = to_device(next(iter(self.val_loader)), self.device, self.channels_last)
+                self.log.log_images("val", prediction_overlays(self.model, batch), self.step)
             stopped_early = patience > 0 and self.bad_epochs >= patience
 
     def _finish(self, stopped_early: bool) -> RunResult:
