@@ -30,7 +30,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 # For scale: the authors' implementation on this class of CPU (figures from the project brief).
-AUTHORS = {"resnet18": (3.0, 14.0), "resnet152": (12.0, 55.0)}
+#: The authors' RoadSeg-18 measured side by side with ours on this machine (#13: SNE-RGBD forward + backward;
+#: theirs given precomputed normals, ours with the SNE inside the model): ours faster by these ratios. Their code
+#: is not in the repository, so the ratios are quoted, not re-measured; the 14.1 s / 55.1 s once quoted came from
+#: another, slower machine and do not compare.
+AUTHORS_RATIO = {"192x640, batch 2": "1.04-1.27 (three runs)", "384x1248, batch 1": "1.17"}
 
 
 def _maxrss_mib() -> float:
@@ -212,14 +216,15 @@ def report(results: list[dict], total: int, height: int, width: int, repeat: int
     ]
     if len(results) < total:
         notes.append(f"**Partial run: {len(results)} of {total} cases measured so far.**")
-    for depth, (fwd, bwd) in AUTHORS.items():
-        r = ok.get(("roadseg", depth, "channels_last"))
-        if r and not quick:
-            notes.append(
-                f"RoadSeg-{depth[6:]}: {r['forward_s']:.2f} s forward / {r['train_s']:.2f} s fwd+bwd "
-                f"here, against about {fwd:.0f} s / {bwd:.0f} s for the authors' implementation on "
-                "this CPU."
-            )
+    r = ok.get(("roadseg", "resnet18", "channels_last"))
+    if r and not quick:
+        ratios = "; ".join(f"{k}: {v}" for k, v in AUTHORS_RATIO.items())
+        notes.append(
+            f"RoadSeg-18: {r['forward_s']:.2f} s forward / {r['train_s']:.2f} s fwd+bwd here. The authors' "
+            f"implementation is not in this repository; measured side by side with ours on this machine (SNE-RGBD, "
+            f"forward + backward), ours is faster by a ratio of {ratios}. The 14.1 s / 55.1 s quoted for the "
+            "authors' code before came from another, slower machine and are not comparable with the times here."
+        )
     body = "\n\n".join(notes) + "\n\n" + table(results) + "\n"
     if write:
         from _report import write_section
