@@ -269,6 +269,10 @@ class SNE(nn.Module):
         return_mask: bool = False,
     ) -> None:
         super().__init__()
+        if official:  # refused when made, not at the first forward
+            _check_official(method, kernel, kernel_size, orientation)
+            if input_type != "depth":
+                raise ValueError("official=True takes metric depth only, got input_type='disparity'")
         _check_settings(method, kernel, kernel_size, input_type, orientation)
         if camera_matrix is not None:
             batch = camera_matrix.shape[0] if isinstance(camera_matrix, Tensor) and camera_matrix.dim() == 3 else 1
@@ -286,6 +290,8 @@ class SNE(nn.Module):
 
     def extra_repr(self) -> str:
         k = "given" if self.camera_matrix is not None else "at call"
+        if self.official:  # the authors' estimator: the method settings do not apply, so they are not shown
+            return f"official=True, return_mask={self.return_mask}, camera_matrix={k}"
         return (
             f"method={self.method!r}, kernel={self.kernel!r}, kernel_size={self.kernel_size}, "
             f"input_type={self.input_type!r}, orientation={self.orientation!r}, official={self.official}, "

@@ -237,3 +237,15 @@ def test_onnx(tmp_path, bumpy_depth, make_camera) -> None:
     for x in (depth, other):
         (out,) = session.run(None, {"depth": x.numpy()})
         torch.testing.assert_close(torch.from_numpy(out), module(x), atol=1e-4, rtol=0)
+
+
+def test_official_sne_module_refuses_other_settings_when_made():
+    """#10.13: SNE(official=True, method=...) is refused at construction, and its repr shows what it computes."""
+    from sne_kornia.normals.estimate import SNE
+
+    with pytest.raises(ValueError, match="official=True reproduces the authors' SNE.*method='3f2n-mean'"):
+        SNE(official=True, method="3f2n-mean")
+    with pytest.raises(ValueError, match="metric depth only"):
+        SNE(official=True, input_type="disparity")
+    assert repr(SNE(official=True)) == "SNE(official=True, return_mask=False, camera_matrix=at call)"
+    assert "method='tangent'" in repr(SNE())
