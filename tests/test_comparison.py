@@ -200,3 +200,22 @@ def test_data_of_another_generator_version_is_refused(tmp_path):
     path.write_text(json.dumps({**manifest, "generator": "1.0"}))
     with pytest.raises(ValueError, match="version '1.0' of the scene generator"):
         prepare_data(profile, tmp_path, progress=False)
+
+
+def test_radar_plot_says_where_its_axes_start(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from sne_kornia.engine.plots import radar_plot
+
+    titles = []
+    real = Figure.savefig
+
+    def keep_title(self, *a, **k):
+        titles.append(self.axes[0].get_title())
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Figure, "savefig", keep_title)
+    scores = dict(accuracy=0.9, precision=0.8, recall=0.85, fscore=0.82, iou=0.7)
+    radar_plot({"rgbd": scores}, tmp_path / "a.png", title="net")
+    radar_plot({"rgbd": scores}, tmp_path / "b.png", title="net", r_min=0.0)
+    assert titles == ["net\n(radius from 60 % to 100 %)", "net"]

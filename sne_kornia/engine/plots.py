@@ -26,7 +26,8 @@ def radar_plot(
         path: the PNG to write.
         title: figure title (e.g. the architecture).
         metrics: the metric keys, in clockwise order from the top.
-        r_min: inner radius of the axes (default: a little below the smallest value, so differences show).
+        r_min: inner radius of the axes (default: a little below the smallest value, so differences show; the
+            title then says where the axes start).
 
     Example:
         >>> import tempfile, pathlib
@@ -62,8 +63,11 @@ def radar_plot(
     ax.set_xticks(angles)
     ax.set_xticklabels([LABELS.get(m, m) for m in metrics])
     ax.set_ylim(r_min, 1.0)
+    ax.yaxis.set_major_formatter(lambda v, _pos: f"{100 * v:.0f}")  # percent, as every score shown to a person
     ax.set_rlabel_position(180 / len(metrics))
     ax.grid(True, alpha=0.4)
+    if r_min > 0:  # a cut radius magnifies differences: say where the axes start
+        title = f"{title}\n(radius from {100 * r_min:.0f} % to 100 %)" if title else f"radius from {100 * r_min:.0f} %"
     if title:
         ax.set_title(title, pad=18)
     ax.legend(loc="lower right", bbox_to_anchor=(1.18, -0.08), fontsize=8)
