@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -116,6 +117,8 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
     for r in records:
         assert set(r["test"]) >= set(METRIC_NAMES) and set(r["shift"]) >= set(METRIC_NAMES)
         assert r["steps"] == 3 and r["key"] in r["run_dir"]
+        # a finished cell keeps best.pt, not last.pt (never resumed; it would triple the disk a study takes)
+        assert (Path(r["run_dir"]) / "best.pt").is_file() and not (Path(r["run_dir"]) / "last.pt").exists()
     # pairing: the sne-depth cell of seed 0 started from the depth cell's initial weights wherever shapes agree
     sne = next(r for r in records if r["setup"] == "sne-depth" and r["seed"] == 0)
     cfg = json.loads((tmp_path / "study" / "cells" / sne["run_dir"].split("/")[-1] / "config.json").read_text())

@@ -238,4 +238,7 @@ def _train_and_score(profile, cell, cfg, key, run_dir, manifest, progress) -> di
         "threads": torch.get_num_threads(),
     }
     record_path.write_text(json.dumps(record, indent=2) + "\n")
+    # A finished cell is never resumed: its last.pt (weights and optimiser state, 3x best.pt with AdamW) goes,
+    # best.pt stays (the report's pictures and anyone's evaluation rebuild the model from it).
+    (run_dir / "last.pt").unlink(missing_ok=True)
     return record

@@ -5,6 +5,7 @@ from __future__ import annotations
 import concurrent.futures as futures
 import multiprocessing
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -87,7 +88,13 @@ def run_study(
     manifest = prepare_data(profile, out, progress=progress)
     cells = select_cells(profile, tables, archs, seeds)
     records: list[dict[str, Any]] = []
-    bar = tqdm(total=len(cells), desc=f"compare --profile {profile.name}", unit="cell", disable=not progress)
+    # a bar on a terminal only: a log file gets no escape codes (the cells print a plain line per epoch)
+    bar = tqdm(
+        total=len(cells),
+        desc=f"compare --profile {profile.name}",
+        unit="cell",
+        disable=not (progress and sys.stderr.isatty()),
+    )
     if jobs == 1:
         for cell in cells:
             bar.set_postfix_str(f"{cell.arch}/{cell.setup}/s{cell.seed}")
@@ -104,4 +111,9 @@ def run_study(
                 bar.set_postfix_str(f"{cell.arch}/{cell.setup}/s{cell.seed}")
                 bar.update(1)
     bar.close()
-    return records
+    order = {_key(c.to_dict()): i for i, c in enumerate(cells)}  # the plan's order, not the finishing order
+    return sorted(records, key=lambda r: order[_key(r)])
+
+
+def _key(d: dict[str, Any]) -> tuple:
+    return d["table"], d["arch"], d["setup"], d["seed"], d["backbone"], d.get("variant", "")
