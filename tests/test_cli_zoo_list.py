@@ -126,9 +126,30 @@ def test_a_warm_zoo_list_builds_no_network(tmp_path):
     ]
     assert all(r.returncode == 0 for r in results), [r.stderr for r in results]
     cold, warm = (r.stdout.strip() for r in results)
-    assert cold.startswith("0 [") and "zoo.nets.roadseg" in cold  # the first run counts parameters
-    assert warm == "0 []"  # the second reads them: no network module, no torchvision, no timm
+    if _shipped_applies():
+        # the first run after an install reads the table shipped with the package (zoo/networks.json)
+        assert cold == "0 []"
+    else:  # other library versions than the shipped table's: the first run counts parameters
+        assert cold.startswith("0 [") and "zoo.nets.roadseg" in cold
+    assert warm == "0 []"  # the second reads its cache: no network module, no torchvision, no timm
     assert (tmp_path / "cache" / "sne-kornia" / networks.CACHE_FILE).is_file()
+
+
+def _shipped_applies() -> bool:
+    return networks._read_cache(networks._shipped_path(), networks.shipped_fingerprint()) is not None
+
+
+def test_the_shipped_network_table_is_current():
+    data = json.loads(networks._shipped_path().read_text())
+    assert data["fingerprint"]["sources"] == networks.shipped_fingerprint()["sources"], (
+        "zoo/networks.json is stale (the zoo's sources changed): run `python -m sne_kornia.cli._zoo_networks` "
+        "and commit it"
+    )
+    shipped = data["networks"]
+    assert set(shipped) == set(zoo.architectures._BUILTIN_MODULES)
+    if _shipped_applies():  # the same library versions: the counts are the ones counted now
+        live = {r["name"]: r for r in networks.network_rows(use_cache=False) if r["name"] in shipped}
+        assert live == shipped
 
 
 def test_the_network_cache_is_rebuilt_when_what_it_depends_on_changes(monkeypatch):
@@ -144,6 +165,8 @@ def test_the_network_cache_is_rebuilt_when_what_it_depends_on_changes(monkeypatc
     assert networks.network_rows() == live and calls == []  # read back: nothing is built
     key = networks.fingerprint()
     monkeypatch.setattr(networks, "fingerprint", lambda: {**key, "sources": "another zoo"})
+    shipped_key = networks.shipped_fingerprint()  # the shipped table is of another zoo too
+    monkeypatch.setattr(networks, "shipped_fingerprint", lambda: {**shipped_key, "sources": "another zoo"})
     rebuilt = networks.network_rows()
     assert [r["name"] for r in rebuilt] == [r["name"] for r in live] and len(calls) == len(live)  # sources changed
     networks.cache_path().write_text("{ damaged")

@@ -8,6 +8,11 @@ a fingerprint of what the numbers depend on: the size and modification time of e
 package, and the versions of sne-kornia, torch, torchvision and timm. Any change there rebuilds it; a network
 registered by the user (not one of the zoo's) is always described afresh; a cache that cannot be read or written
 is rebuilt or skipped, never trusted.
+
+The package also ships the table it was released with (``zoo/networks.json``, :func:`shipped_fingerprint`: the
+*contents* of the zoo's sources and the library versions), so that even the first ``zoo list`` after an install
+counts nothing when nothing differs; a test checks the shipped table against a fresh count, and
+``python -m sne_kornia.cli._zoo_networks`` rewrites it.
 """
 
 from __future__ import annotations
@@ -21,7 +26,16 @@ import secrets
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CACHE_FILE", "backbone_key", "cache_path", "compact_backbones", "fingerprint", "network_rows"]
+__all__ = [
+    "CACHE_FILE",
+    "backbone_key",
+    "cache_path",
+    "compact_backbones",
+    "fingerprint",
+    "network_rows",
+    "shipped_fingerprint",
+    "write_shipped_table",
+]
 
 CACHE_FILE = "zoo-networks.json"
 _CACHE_FORMAT = 1
@@ -68,23 +82,56 @@ def cache_path() -> Path:
 
 def fingerprint() -> dict[str, Any]:
     """What the cached table depends on: the zoo's source files (size, mtime) and the library versions."""
-    from importlib.metadata import PackageNotFoundError, version
-
     import zoo
-    from sne_kornia import __version__
 
     folder = Path(zoo.__file__).resolve().parent
     digest = hashlib.sha256()
     for path in sorted(folder.rglob("*.py")):
         st = path.stat()
         digest.update(f"{path.relative_to(folder).as_posix()}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+    return {"format": _CACHE_FORMAT, "zoo": str(folder), "sources": digest.hexdigest(), "versions": _versions()}
+
+
+def _versions() -> dict[str, Any]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from sne_kornia import __version__
+
     versions = {"sne_kornia": __version__}
     for dist in ("torch", "torchvision", "timm"):
         try:
             versions[dist] = version(dist)
         except PackageNotFoundError:
             versions[dist] = None
-    return {"format": _CACHE_FORMAT, "zoo": str(folder), "sources": digest.hexdigest(), "versions": versions}
+    return versions
+
+
+def shipped_fingerprint() -> dict[str, Any]:
+    """What the shipped table depends on: the zoo's source files by content (mtimes differ between checkouts)
+    and the library versions."""
+    import zoo
+
+    folder = Path(zoo.__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(folder.rglob("*.py")):
+        digest.update(path.relative_to(folder).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return {"format": _CACHE_FORMAT, "sources": digest.hexdigest(), "versions": _versions()}
+
+
+def _shipped_path() -> Path:
+    import zoo
+
+    return Path(zoo.__file__).resolve().parent / "networks.json"
+
+
+def write_shipped_table() -> Path:
+    """Count every zoo network afresh and write ``zoo/networks.json`` (for releases; a test keeps it current)."""
+    from zoo.architectures import _BUILTIN_MODULES
+
+    path = _shipped_path()
+    rows = {n: describe_network(n) for n in sorted(_BUILTIN_MODULES)}
+    path.write_text(json.dumps({"fingerprint": shipped_fingerprint(), "networks": rows}, indent=1) + "\n")
+    return path
 
 
 def describe_network(name: str) -> dict[str, Any]:
@@ -143,9 +190,17 @@ def network_rows(*, use_cache: bool = True) -> list[dict[str, Any]]:
         path, key = cache_path(), fingerprint()
         cached = _read_cache(path, key)
         if cached is None or set(cached) != set(own):
-            cached = {n: describe_network(n) for n in own}
+            shipped = _read_cache(_shipped_path(), shipped_fingerprint())
+            if shipped is not None and set(shipped) == set(own):
+                cached = shipped
+            else:
+                cached = {n: describe_network(n) for n in own}
             _write_cache(path, key, cached)
     rows = []
     for name in names:
         rows.append(cached[name] if cached is not None and name in cached else describe_network(name))
     return rows
+
+
+if __name__ == "__main__":
+    print(f"wrote {write_shipped_table()}")
