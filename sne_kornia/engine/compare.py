@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 
 from sne_kornia.metrics import METRIC_NAMES
 
-from .config import TrainConfig
+from .config import RESULT_NEUTRAL_FIELDS, TrainConfig
 from .distributed import cleanup_distributed, init_distributed
 from .plots import radar_plot
 from .trainer import resume_config, train
@@ -38,10 +38,6 @@ def _cell_result(run_dir: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-#: Fields that do not change a cell's result; every other field of the configuration keys a kept cell.
-_NOT_BUDGET = ("run_dir", "runs_root", "overwrite", "progress", "device", "workers", "register_as", "data_root")
-
-
 def _check_budget(run_dir: Path, wanted: TrainConfig) -> None:
     """A kept cell must have been trained as asked now (network, backbone, options, budget, seed...), else the
     table would mix cells of different studies."""
@@ -52,7 +48,9 @@ def _check_budget(run_dir: Path, wanted: TrainConfig) -> None:
     diffs = [
         f"{k}: kept {saved.get(k)!r} vs asked {asked.get(k)!r}"
         for k in sorted(set(saved) | set(asked))
-        if k not in _NOT_BUDGET and saved.get(k) != asked.get(k) and not (k == "epochs" and asked.get("max_steps"))
+        if k not in RESULT_NEUTRAL_FIELDS
+        and saved.get(k) != asked.get(k)
+        and not (k == "epochs" and asked.get("max_steps"))
     ]
     if diffs:
         raise ValueError(

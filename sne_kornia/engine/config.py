@@ -16,6 +16,18 @@ __all__ = ["TrainConfig", "full_sne_settings", "parse_size", "SCHEDULES", "OPTIM
 SCHEDULES = ("none", "poly", "step", "cosine")
 OPTIMIZERS = ("sgd", "adamw")
 AMP_MODES = ("auto", "bf16", "fp16", "off")
+#: TrainConfig fields that do not change a run's result (where it runs and how it reports): every other field
+#: keys a kept comparison cell.
+RESULT_NEUTRAL_FIELDS = (
+    "run_dir",
+    "runs_root",
+    "overwrite",
+    "progress",
+    "device",
+    "workers",
+    "register_as",
+    "data_root",
+)
 
 
 def parse_size(text: str | tuple[int, int] | list[int] | None) -> tuple[int, int] | None:

@@ -25,8 +25,6 @@ from .profiles import COUNTERPART, Profile
 
 __all__ = ["Cell", "cell_config", "cell_key", "plan_cells", "prepare_data", "run_cell", "study_datasets"]
 
-#: TrainConfig fields that do not change a cell's result (where it runs, how it reports).
-_NOT_IN_KEY = ("run_dir", "runs_root", "overwrite", "progress", "device", "workers", "register_as", "data_root")
 
 
 @dataclass(frozen=True)
@@ -88,7 +86,9 @@ def cell_config(profile: Profile, cell: Cell):
 
 def cell_key(cfg, data_digest: str) -> str:
     """10 hex digits naming everything that changes a cell's result: its configuration and its data."""
-    d = {k: v for k, v in cfg.to_dict().items() if k not in _NOT_IN_KEY}
+    from sne_kornia.engine.config import RESULT_NEUTRAL_FIELDS
+
+    d = {k: v for k, v in cfg.to_dict().items() if k not in RESULT_NEUTRAL_FIELDS}
     text = json.dumps({"config": d, "data": data_digest}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
