@@ -26,7 +26,6 @@ from .profiles import COUNTERPART, Profile
 __all__ = ["Cell", "cell_config", "cell_key", "plan_cells", "prepare_data", "run_cell", "study_datasets"]
 
 
-
 @dataclass(frozen=True)
 class Cell:
     """One run of a study: ``table`` is ``"main"`` or ``"ablation"``; ``variant`` names an ablation option."""

@@ -89,7 +89,7 @@ def _summary(rows: list[Row], cond: str) -> str:
     return text + (f" Helps: {helps}." if helps else "")
 
 
-def _best_models(profile: Profile, out: Path, records: list[dict[str, Any]], rows: list[Row]):
+def _best_models(profile: Profile, records: list[dict[str, Any]], rows: list[Row]):
     """Seed-0 models of each main network: every setup, and the name of its best setup (mean test F)."""
     from sne_kornia.engine.build import model_from_checkpoint
 
@@ -246,7 +246,7 @@ def _pictures(profile, out, records, rows, figs, doc, kitti_frame) -> list[str]:
         "test": [sets["test"][i] for i in range(min(2, len(sets["test"])))],
         "shift": [sets["shift"][i] for i in range(min(2, len(sets["shift"])))],
     }
-    by_arch, best = _best_models(profile, out, records, rows)
+    by_arch, best = _best_models(profile, records, rows)
     lines += [
         "Per network (seed 0): test frames with TP green, FN red, FP blue for each setup, two in-distribution "
         "and two lighting-shift frames; radar plots of the mean metrics.",
