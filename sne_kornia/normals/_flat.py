@@ -91,6 +91,30 @@ def window_all(valid: Tensor, pad: int) -> Tensor:
     return out
 
 
+#: A neighbour's inverse-depth difference at most this many units of rounding of ``D_c`` (``ulps * eps * D_c``) is
+#: rounding noise, not a slope: the candidate normal through it is a ratio of two rounding errors (on a plane that
+#: faces the camera within 1e-16 such candidates turned SNE 16 deg off), so it counts as no candidate, as an exact
+#: 0 always did. The computed ``D`` carries a few roundings (``1 / Z``, the per-image scale, the input's own cast),
+#: so the bound sits above them; real slopes are thousands of units (1 mm at 50 m in float32 is ~170).
+NOISE_ULPS = 8.0
+
+
+def inverse_noise_bound(d_c: Tensor, out: Tensor | None = None) -> Tensor:
+    """``1 / (NOISE_ULPS * eps * D_c)``, clamped to stay finite (``D_c = 0`` where the depth is invalid); a
+    constant for autograd (a threshold)."""
+    info = torch.finfo(d_c.dtype)
+    bound = torch.mul(d_c.detach(), NOISE_ULPS * info.eps, out=out)
+    return torch.reciprocal(bound.clamp_min_(info.tiny), out=out)
+
+
+def resolved_sign(delta: Tensor, inv_bound: Tensor, out: Tensor | None = None) -> Tensor:
+    """``sgn(delta)`` where ``|delta|`` is above rounding noise (:data:`NOISE_ULPS`), else 0; ``inv_bound`` is
+    :func:`inverse_noise_bound`. Three float ops (``trunc(clamp(delta / bound, -1, 1))``), cheaper than a
+    comparison and a select on a CPU."""
+    scaled = torch.mul(delta, inv_bound, out=out)
+    return torch.trunc(scaled.clamp_(-1.0, 1.0) if out is not None else scaled.clamp(-1.0, 1.0), out=out)
+
+
 def slope_times_depth(g_u: Tensor, g_v: Tensor, d_c: Tensor, du: int, dv: int, out: Tensor | None = None) -> Tensor:
     """``D_c s`` with ``s = g_u du + g_v dv``, the change of the tangent plane's inverse depth towards ``(du, dv)``."""
     if du and dv:

@@ -22,8 +22,10 @@ from sne_kornia.normals._flat import (
     Buffers,
     Flat,
     NoBuffers,
+    inverse_noise_bound,
     is_tracing,
     masked_fill,
+    resolved_sign,
     slope_times_depth,
     window_all,
 )
@@ -219,13 +221,14 @@ def _orient_and_normalise(
 
 
 def _candidates_3f2n(img: Flat, d_c: Tensor, g_u: Tensor, g_v: Tensor) -> tuple[Tensor, Tensor]:
-    """The 8 candidates (n_z,i + w), (B, 8, L), and which are defined (delta_i != 0)."""
+    """The 8 candidates (n_z,i + w), (B, 8, L), and which are defined (delta_i above rounding noise)."""
     values, defined = [], []
+    inv_bound = inverse_noise_bound(d_c)
     for du, dv in PAIRS:
         d_s = slope_times_depth(g_u, g_v, d_c, du, dv)
         for sign in (1, -1):
             delta = img.at(sign * img.offset(du, dv)) - d_c
-            ok = delta != 0
+            ok = resolved_sign(delta, inv_bound) != 0
             values.append((d_s * sign) / torch.where(ok, delta, torch.ones_like(delta)))
             defined.append(ok)
     return torch.stack(values, dim=1), torch.stack(defined, dim=1)

@@ -21,10 +21,12 @@ from sne_kornia.normals._flat import (
     Buffers,
     Flat,
     NoBuffers,
+    inverse_noise_bound,
+    resolved_sign,
     slope_times_depth,
 )
 
-_FORWARD_BUFFERS = "alpha minus_2w d_s beta gamma delta r2 inv_r rho"
+_FORWARD_BUFFERS = "alpha minus_2w inv_bound d_s beta gamma delta r2 inv_r rho"
 _BACKWARD_BUFFERS = "s c2 cm p g_delta g_ds g_s"
 
 
@@ -35,19 +37,21 @@ def _pair_terms(g_u: Tensor, g_v: Tensor, d_c: Tensor, minus_2w: Tensor, du: int
 
 
 def _neighbour_terms(
-    neighbour: Tensor, d_c: Tensor, alpha: Tensor, beta: Tensor, gamma: Tensor, sign: float, buf
+    neighbour: Tensor, d_c: Tensor, inv_bound: Tensor, alpha: Tensor, beta: Tensor, gamma: Tensor, sign: float, buf
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """``delta``, ``r^2``, ``1 / r`` and ``rho = sgn(delta) / r`` of one neighbour (``sign`` is its ``sigma``).
 
     ``r^2`` is clamped to the smallest normal number before the reciprocal: ``r = 0`` only where ``delta = 0`` and
-    ``s = 0``, whose contribution is 0 and must not make inf.
+    ``s = 0``, whose contribution is 0 and must not make inf. A ``delta`` at rounding level
+    (:func:`~sne_kornia.normals._flat.resolved_sign`, ``inv_bound`` its bound) gets ``rho = 0``: no candidate, as
+    ``delta = 0``.
     """
     tiny = torch.finfo(d_c.dtype).tiny
     delta = torch.sub(neighbour, d_c, out=buf.delta)
     r2 = torch.addcmul(beta, alpha, delta, value=sign, out=buf.r2)  # built in its buffer: first the inner term
     r2 = torch.addcmul(gamma, delta, r2, value=sign, out=buf.r2)
     inv_r = torch.rsqrt(torch.clamp_min(r2, tiny, out=buf.inv_r), out=buf.inv_r)
-    rho = torch.mul(torch.sign(delta, out=buf.rho), inv_r, out=buf.rho)
+    rho = torch.mul(resolved_sign(delta, inv_bound, out=buf.rho), inv_r, out=buf.rho)
     return delta, r2, inv_r, rho
 
 
@@ -79,11 +83,12 @@ def _sums_span(
     """Add the 8 neighbours' terms of the elements ``lo:hi`` (the other arguments are those elements) to ``acc_*``."""
     alpha = torch.addcmul(q, w, w, out=buf.alpha)
     minus_2w = torch.mul(w, -2.0, out=buf.minus_2w)
+    inv_bound = inverse_noise_bound(d_c, out=buf.inv_bound)
     into_a, into_s = (acc_a, acc_s) if buf.inplace else (None, None)
     for du, dv in PAIRS:
         d_s, beta, gamma = _pair_terms(g_u, g_v, d_c, minus_2w, du, dv, buf)
         for sign, _, neighbour in _neighbours(img, du, dv, lo, hi):
-            delta, _, _, rho = _neighbour_terms(neighbour, d_c, alpha, beta, gamma, sign, buf)
+            delta, _, _, rho = _neighbour_terms(neighbour, d_c, inv_bound, alpha, beta, gamma, sign, buf)
             acc_a = torch.addcmul(acc_a, delta, rho, out=into_a)
             acc_s = torch.addcmul(acc_s, d_s, rho, value=sign, out=into_s)
     return acc_a, acc_s
@@ -147,11 +152,12 @@ def _sums_backward(
         dc, gu, gv, wc, qc, ga, gs = (x[:, part] for x in (d_c, g_u, g_v, w, q, grad_a, grad_s))
         alpha = torch.addcmul(qc, wc, wc, out=buf.alpha)
         minus_2w = torch.mul(wc, -2.0, out=buf.minus_2w)
+        inv_bound = inverse_noise_bound(dc, out=buf.inv_bound)
         for du, dv in PAIRS:
             d_s, beta, gamma = _pair_terms(gu, gv, dc, minus_2w, du, dv, buf)
             g_ds = buf.g_ds.zero_()
             for sign, offset, neighbour in _neighbours(img, du, dv, lo, hi):
-                delta, r2, inv_r, rho = _neighbour_terms(neighbour, dc, alpha, beta, gamma, sign, buf)
+                delta, r2, inv_r, rho = _neighbour_terms(neighbour, dc, inv_bound, alpha, beta, gamma, sign, buf)
                 kept = torch.ge(r2, tiny, out=buf.kept)
                 c2 = torch.mul(ga, delta, out=buf.c2).addcmul_(gs, d_s, value=sign)
                 c2.mul_(rho).mul_(inv_r).mul_(inv_r).mul_(kept).neg_()

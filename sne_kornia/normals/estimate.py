@@ -57,7 +57,10 @@ Conventions (all methods, ``official=False``):
   its largest valid value), at least 2^-40: normals do not depend on that scale, float32 stays far from under-
   and overflow in any depth unit, and a pixel more than 2^40 times farther than the nearest one is taken at that
   distance. The scale is a constant for autograd.
-- float16 / bfloat16 inputs are computed in float32 and the result is cast back.
+- float16 / bfloat16 inputs are computed in float32 and the result is cast back; so is the gradient (float16: inf
+  only where the float32 gradient exceeds 65504, at depths of a few millimetres).
+- SNE and 3F2N take no candidate from a neighbour whose inverse-depth difference is at rounding level (at most
+  ``NOISE_ULPS = 8`` units of rounding of the pixel's value): it is a ratio of two rounding errors, not a slope.
 - Implementation (where to look): the checks are :mod:`sne_kornia.normals.checks`. ``"tangent"`` (the default)
   has two implementations: on the CPU without autograd, :mod:`sne_kornia.normals._tangent` runs the whole
   estimate in cache-sized chunks of rows with float ops only (the work is memory-bound); on other devices, with

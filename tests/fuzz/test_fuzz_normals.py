@@ -9,10 +9,10 @@ that is True only where the normal is a unit vector, where the pixel's depth (an
 the orientation holds, zeros elsewhere, and finite gradients. Planes (the one surface whose normal is known
 exactly) give their normal under every method and kernel.
 
-Known open findings owned by the normals code (not this suite) are fuzzed in their own tests, marked ``xfail``
-until they are fixed: gradients of float16 depth of a few millimetres (beyond float16's range), and the paper's
-SNE / the 3F2N mean on planes (see PLANE_TOL_DEG_F32). A batch of 0 (#10.3), tiny depth (#10.5) and huge
-disparities, open findings of the first runs, are fixed and fuzzed as plain properties.
+Two findings of the first runs have their own tests: gradients of float16 depth of a few millimetres (the float32
+gradient rounded to float16, inf only where it leaves float16's range), and the paper's SNE / the 3F2N mean on
+planes (a neighbour difference at rounding level once counted as a candidate; see PLANE_TOL_DEG_F32). A batch of
+0 (#10.3), tiny depth (#10.5) and huge disparities are fixed and fuzzed as plain properties.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 import torch
 from fuzz_support import scaled
 from hypothesis import example, given, settings
@@ -259,7 +258,7 @@ def cases(draw, batch=BATCH, min_scale=1e-30):
 @given(case=cases(), grad=st.booleans(), module=st.booleans())
 def test_normals_never_crash_nan_or_lie(case, grad, module, fuzz_tally):
     depth, desc, k, expect, kind, opts, good, user_mask, mask_ok, official = case
-    # an open finding, fuzzed in its own test: float16 depth whose gradients leave float16's range
+    # float16 depth whose true gradients leave float16's range: its own property below
     grad = grad and not _has_tiny(depth)
     _run_case(depth, k, expect, kind, opts, good, user_mask, mask_ok, grad, official, module, fuzz_tally,
               "normals: estimate_normals / SNE")  # fmt: skip
@@ -302,12 +301,28 @@ def test_tiny_depth_gradients(scale_dtype, method, seed, fuzz_tally):
     _tiny_case(*scale_dtype, method, seed, fuzz_tally, "normals: tiny depth gradients")
 
 
-@pytest.mark.xfail(strict=False, reason="open finding: float16 depth of 1e-3 m has gradients beyond float16's 65504")
-@given(scale=st.sampled_from([1e-3, 3e-3]), method=st.sampled_from(METHODS), seed=st.integers(0, 99))
+@given(scale=st.sampled_from([1e-3, 3e-3, 1.0]), method=st.sampled_from(METHODS), seed=st.integers(0, 99))
 @settings(max_examples=scaled(5))
-@example(scale=1e-3, method="3f2n-mean", seed=0)  # inf gradients
-def test_float16_tiny_depth_gradients(scale, method, seed, fuzz_tally):
-    _tiny_case(scale, torch.float16, method, seed, fuzz_tally, "normals: float16 millimetre depth gradients (open)")
+@example(scale=1e-3, method="3f2n-mean", seed=0)  # a float32 gradient of 8.6e4: beyond float16's 65504
+def test_float16_depth_gradients_are_the_float32_ones(scale, method, seed, fuzz_tally):
+    # Once an open finding (inf gradients for float16 depth of 1e-3 m); the defined result: float16 depth is
+    # computed in float32, so its gradient is the float32 gradient rounded to float16 -- finite wherever that
+    # gradient fits float16 (|g| <= 65504), and inf only where the true value does not fit the dtype.
+    g = torch.Generator().manual_seed(seed)
+    d16 = (scale * (1 + torch.rand(1, 1, 8, 9, generator=g, dtype=torch.float64))).half()
+    k = torch.tensor([[20.0, 0, 4], [0, 20.0, 4], [0, 0, 1]])
+    grads = []
+    for depth in (d16.clone(), d16.float()):
+        depth.requires_grad_(True)
+        n = estimate_normals(depth, k, method=method)
+        assert torch.isfinite(n).all()
+        grads.append(torch.autograd.grad(n.float().sum(), depth)[0])
+    g16, g32 = grads
+    assert torch.isfinite(g32).all()
+    assert torch.equal(g16, g32.half()), f"float16 gradient is not the float32 one rounded ({method}, {scale:g})"
+    fits = g32.abs() <= torch.finfo(torch.float16).max
+    assert torch.isfinite(g16[fits]).all()
+    fuzz_tally.record("normals: float16 depth gradients", "defined result")
 
 
 @given(top=st.sampled_from([1e30, 1e36, 3e38]), method=st.sampled_from(METHODS), seed=st.integers(0, 99))
@@ -330,12 +345,11 @@ def test_huge_disparity_gradients(top, method, seed, fuzz_tally):
 # -- planes: the normal is known exactly --------------------------------------------------------------------------
 
 
-#: round-off on an exact plane, degrees: 0.1 in float32, 1e-3 in float64, for the tangent plane and the 3F2N
-#: median. The paper's SNE and the 3F2N mean are fuzzed separately (test_planes_candidate_methods, xfail): they
-#: weigh in candidates along a direction of (almost) constant depth, whose value rounding decides -- 16.4 deg
-#: off in float64 for a camera-facing plane tilted by 1e-16 (the exactly facing one is exact), 2.1 deg in
-#: float32 at 14 deg of tilt: an open finding of the normals code (a candidate whose depth difference is at
-#: rounding level should not count).
+#: round-off on an exact plane, degrees: 0.1 in float32, 1e-3 in float64, for every method. The paper's SNE and the
+#: 3F2N mean have their own test (test_planes_candidate_methods): they weighed in candidates along a direction of
+#: (almost) constant depth, whose value rounding decided -- 16.4 deg off in float64 for a camera-facing plane tilted
+#: by 1e-16, 2.1 deg in float32 at 14 deg of tilt -- until a difference at rounding level stopped counting as a
+#: candidate (sne_kornia.normals._flat.NOISE_ULPS).
 PLANE_TOL_DEG_F32 = 0.1
 CANDIDATE_METHODS = ("sne", "3f2n-mean")
 
@@ -370,13 +384,12 @@ _KNOWN_BAD_PLANE = (
 )  # fmt: skip
 
 
-@pytest.mark.xfail(strict=False, reason="open finding: sne / 3f2n-mean on directions of near-constant depth")
 @given(plane=planes(), pair=st.sampled_from(valid_kernel_pairs()), method=st.sampled_from(CANDIDATE_METHODS),
        input_type=st.sampled_from(INPUT_TYPES))  # fmt: skip
 @settings(max_examples=scaled(10))
-@example(plane=_KNOWN_BAD_PLANE, pair=("fd", 3), method="sne", input_type="depth")  # 16.4 deg off in float64
+@example(plane=_KNOWN_BAD_PLANE, pair=("fd", 3), method="sne", input_type="depth")  # was 16.4 deg off (float64)
 def test_planes_candidate_methods(plane, pair, method, input_type, fuzz_tally):
-    _plane_case(plane, pair, method, input_type, fuzz_tally, "normals: planes, SNE / 3F2N mean (open finding)")
+    _plane_case(plane, pair, method, input_type, fuzz_tally, "normals: planes, SNE / 3F2N mean")
 
 
 def _plane_case(plane, pair, method, input_type, fuzz_tally, prop):
