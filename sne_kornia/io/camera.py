@@ -21,7 +21,7 @@ import torch
 from kornia.core.check import KORNIA_CHECK_SHAPE
 from torch import Tensor
 
-__all__ = ["PINHOLE_FORM", "check_camera_matrix"]
+__all__ = ["PINHOLE_FORM", "check_camera_matrix", "check_values", "host_values"]
 
 PINHOLE_FORM = "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0"
 _ATOL, _RTOL = 1e-8, 1e-5  # numpy.allclose's defaults
@@ -30,6 +30,15 @@ _ATOL, _RTOL = 1e-8, 1e-5  # numpy.allclose's defaults
 def _is_tracing() -> bool:
     # Value checks need the numbers on the host; a traced / compiled / exported graph has none to look at.
     return bool(torch.jit.is_tracing() or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export())
+
+
+def host_values(k: Tensor) -> np.ndarray:
+    """A tensor's values as a float64 numpy array (exact for every float dtype), for checks on the host.
+
+    Checking a few matrices on the host costs one copy (one device synchronisation on a GPU); the same checks as
+    tensor ops were some thirty operator calls and five synchronisations per call of the SNE.
+    """
+    return k.detach().to("cpu", torch.float64).numpy()
 
 
 def _value_problem(k: Any, zero_skew: bool) -> str | None:
@@ -50,7 +59,12 @@ def _value_problem(k: Any, zero_skew: bool) -> str | None:
 
 
 def check_camera_matrix(
-    camera_matrix: Any, name: str = "camera_matrix", *, batch: int | None = None, zero_skew: bool = False
+    camera_matrix: Any,
+    name: str = "camera_matrix",
+    *,
+    batch: int | None = None,
+    zero_skew: bool = False,
+    values: bool = True,
 ) -> Any:
     """Validate a pinhole camera matrix (see the module docstring) and return it.
 
@@ -61,6 +75,7 @@ def check_camera_matrix(
             or ``"camera matrix from calib/um_000000.txt (P2)"``.
         batch: tensors only: the batch size the matrix must fit (``B`` must be 1 or ``batch``).
         zero_skew: also require ``K[0, 1] == 0``.
+        values: tensors only: False checks shape and dtype only (the caller checks :func:`host_values` itself).
 
     Returns:
         A tensor is returned as it is (same shape, dtype and device); anything else as a ``float64`` numpy array
@@ -86,9 +101,9 @@ def check_camera_matrix(
             raise TypeError(f"{name} must be a floating point tensor, got {k.dtype}")
         if batch is not None and k.dim() == 3 and k.shape[0] not in (1, batch):
             raise ValueError(f"{name} batch size must be 1 or {batch}, got {k.shape[0]}")
-        if _is_tracing():
+        if _is_tracing() or not values:
             return camera_matrix
-        values = k.detach()
+        values_ = host_values(k)
     else:
         try:
             k = np.asarray(camera_matrix, dtype=np.float64)
@@ -96,8 +111,14 @@ def check_camera_matrix(
             raise ValueError(f"{name} must be a numeric 3x3 matrix {PINHOLE_FORM}: {exc}") from exc
         if k.shape != (3, 3):
             raise ValueError(f"{name} must be 3x3, a pinhole matrix {PINHOLE_FORM}; got shape {k.shape}")
-        values = k
+        values_ = k
+    check_values(values_, name, zero_skew)
+    return camera_matrix if isinstance(camera_matrix, Tensor) else k
+
+
+def check_values(values: np.ndarray, name: str = "camera_matrix", zero_skew: bool = False) -> None:
+    """The value rules of :func:`check_camera_matrix` on a float numpy array ``(3, 3)`` or ``(B, 3, 3)`` (e.g.
+    :func:`host_values` of a tensor already checked for shape and dtype); raises ``ValueError`` naming ``name``."""
     problem = _value_problem(values, zero_skew)
     if problem is not None:
         raise ValueError(f"{name} {problem}, got {values.tolist()}")
-    return camera_matrix if isinstance(camera_matrix, Tensor) else k

@@ -1,9 +1,11 @@
 r"""The device path: the ``"tangent"`` normals in a few whole-image ops, for GPUs (and ``torch.compile``).
 
 On a GPU every op is a kernel launch, and the CPU path's cache-sized chunks (:mod:`sne_kornia.normals._flat`)
-would multiply them; here each op covers the whole batch and both image axes at once: 38 aten operator calls
-per call of the default estimator (``"tangent"`` with ``"edge_aware"``, no mask, orientation ``"camera"``),
-whatever the batch size (``tests/normals/test_normals_device.py`` counts them). The formulas are those of the CPU
+would multiply them; here each op covers the whole batch and both image axes at once: 39 aten operator calls
+per call of the default estimator (``"tangent"`` with ``"edge_aware"``, no mask, orientation ``"camera"``), 40
+with the input checks of :func:`~sne_kornia.normals.estimate.estimate_normals` (one copy of the camera matrix to
+the host, where its values are checked; no synchronisation besides), whatever the batch size
+(``tests/normals/test_normals_device.py`` counts them). The formulas are those of the CPU
 path (see :mod:`sne_kornia.normals.estimate`), so the two agree to float round-off:
 
 - The image is one flat row-major array per batch item, padded with ``pad (W + 1)`` zeros (invalid depth) at
@@ -177,4 +179,5 @@ def device_tangent(
     size = 2 * pad + 1
     window = valid[:, ext : ext + length].view(b, 1, h, w).to(inv.dtype)
     inside = F.avg_pool2d(window, size, stride=1, padding=pad, divisor_override=1) == size * size
-    return torch.where(inside, n.view(b, 3, h, w), 0.0), inside
+    # n is finite everywhere (invalid depth was replaced first), so a product zeroes the outside in one op
+    return n.view(b, 3, h, w) * inside, inside

@@ -4,12 +4,15 @@ the camera matrix goes through the project's one check, :func:`sne_kornia.io.cam
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from kornia.core.check import KORNIA_CHECK_SHAPE
 from torch import Tensor
 
-from sne_kornia.io.camera import _is_tracing
+from sne_kornia.io.camera import _is_tracing, check_values, host_values
 from sne_kornia.io.camera import check_camera_matrix as check_pinhole
+
+_NUMPY = {torch.float32: np.float32, torch.float64: np.float64}
 
 __all__ = [
     "check_choice",
@@ -95,18 +98,19 @@ def check_camera_matrix(camera_matrix: object, batch: int, dtype: torch.dtype = 
             f"camera_matrix holds {camera_matrix.shape[0]} matrices but depth has batch {batch}: give one matrix, "
             f"(3, 3) or (1, 3, 3){per_map}"
         )
-    camera_matrix = check_pinhole(camera_matrix, "camera_matrix", batch=batch, zero_skew=True)
+    camera_matrix = check_pinhole(camera_matrix, "camera_matrix", batch=batch, zero_skew=True, values=False)
     if _is_tracing():
         return camera_matrix
     work = working_dtype(dtype)
-    values = camera_matrix.detach()
-    if values.dtype != work:
-        with torch.no_grad():
-            cast = values.to(work)
-        check_pinhole(cast, f"camera_matrix cast to {work} (the dtype the normals are computed in)", zero_skew=True)
+    values = host_values(camera_matrix)  # float64; the checks run on the host (one copy, no tensor ops)
+    check_values(values, "camera_matrix", zero_skew=True)
+    if camera_matrix.dtype != work:
+        with np.errstate(over="ignore", under="ignore"):  # inf / 0 after the cast is what this check is for
+            cast = values.astype(_NUMPY[work]).astype(np.float64)
+        check_values(cast, f"camera_matrix cast to {work} (the dtype the normals are computed in)", zero_skew=True)
         values = cast
     limit = camera_matrix_limit(work)
-    if values.numel() and float(values[..., :2, :].abs().amax()) > limit:
+    if values.size and float(np.abs(values[..., :2, :]).max()) > limit:
         raise ValueError(
             f"camera_matrix entries fx, fy, cx, cy must be at most {limit:.3g} in magnitude for normals computed in "
             f"{work} (products with the depth gradient are squared), got {values.tolist()}"

@@ -64,8 +64,9 @@ Conventions (all methods, ``official=False``):
 - Implementation (where to look): the checks are :mod:`sne_kornia.normals.checks`. ``"tangent"`` (the default)
   has two implementations: on the CPU without autograd, :mod:`sne_kornia.normals._tangent` runs the whole
   estimate in cache-sized chunks of rows with float ops only (the work is memory-bound); on other devices, with
-  autograd and under ``torch.compile``, :mod:`sne_kornia.normals._device` computes it in 38 whole-image operator
-  calls at any batch size. The other methods work on a flat row-major array (:mod:`sne_kornia.normals._flat`), so
+  autograd and under ``torch.compile``, :mod:`sne_kornia.normals._device` computes it in 39 whole-image operator
+  calls at any batch size (40 with the input checks: the camera matrix is checked on the host after one copy). The
+  other methods work on a flat row-major array (:mod:`sne_kornia.normals._flat`), so
   every neighbour is a contiguous shifted view; the gradient is :func:`sne_kornia.normals.kernels.flat_gradient`,
   the methods and the orientation :mod:`sne_kornia.normals._methods`, SNE's neighbour sums
   :mod:`sne_kornia.normals._sne_sums`. Without autograd SNE, the ``"edge_aware"`` difference and the final

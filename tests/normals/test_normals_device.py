@@ -53,6 +53,36 @@ def test_device_path_operator_count(bumpy_depth, make_camera) -> None:
     assert counts[0][0] <= 40 and counts == [counts[0]] * 3, counts
 
 
+def test_whole_call_operator_count(bumpy_depth, make_camera) -> None:
+    # #13: the whole estimate_normals call, input checks included, within the same 40 operator calls at any batch
+    # size: the camera matrix is checked on the host after one copy, with no .item() (a GPU synchronisation) at all.
+    counts = []
+    for batch in (1, 5, 16):
+        depth = _holey(bumpy_depth, batch)
+        with torch.no_grad(), _CountOps() as count:
+            estimate_normals(depth, make_camera(torch.float32), _path="device")
+        assert "aten._local_scalar_dense.default" not in count.kernels, count.kernels
+        counts.append(len(count.kernels))
+    assert counts[0] <= 40 and counts == [counts[0]] * 3, counts
+
+
+def test_bad_camera_matrix_values_still_refused_on_the_device_path(bumpy_depth, make_camera) -> None:
+    # the host-side check refuses what the tensor check refused, naming the matrix and the dtype it was cast to
+    depth = _holey(bumpy_depth, 2)
+    k = make_camera(torch.float64).clone()
+    k[0, 0] = 1e39  # finite in float64, inf in float32 (the working dtype of float32 depth)
+    with pytest.raises(ValueError, match=r"camera_matrix cast to torch.float32 .* must be finite"):
+        estimate_normals(depth, k, _path="device")
+    k = make_camera(torch.float32).clone()
+    k[1, 0] = 0.5
+    with pytest.raises(ValueError, match="camera_matrix must be a pinhole matrix"):
+        estimate_normals(depth, k, _path="device")
+    k = make_camera(torch.float32).clone()
+    k[0, 0] = 2.0**33
+    with pytest.raises(ValueError, match="at most 4.29e"):
+        estimate_normals(depth, k, _path="device")
+
+
 def test_non_cpu_tensors_take_the_device_path(monkeypatch, bumpy_depth, make_camera) -> None:
     calls = []
 
