@@ -10,6 +10,7 @@ from typing import Any
 
 __all__ = [
     "DefaultsHelp",
+    "add_depth_saturated",
     "add_device",
     "add_model_kwargs",
     "add_model_source",
@@ -128,6 +129,20 @@ def add_model_kwargs(p: argparse.ArgumentParser) -> None:
         metavar="JSON",
         help="zoo.create_model keywords merged over the checkpoint's or card's, e.g. '{\"head\": \"official\"}' "
         "(the weights must fit the network they describe; default: none)",
+    )
+
+
+def add_depth_saturated(p: argparse.ArgumentParser) -> None:
+    """``--depth-saturated invalid|max``: how 16-bit depth PNGs read the code 65535 (``None``: the model's)."""
+    from sne_kornia.cli._choices import DEPTH_SATURATED
+
+    p.add_argument(
+        "--depth-saturated",
+        choices=DEPTH_SATURATED,
+        default=None,
+        help="how 16-bit depth PNGs (KITTI layout) read the code 65535: invalid (no depth) or max (65.535 m, the "
+        "SNE-RoadSeg authors' reading) (default: what the model records: max for their imported weights, "
+        "else invalid)",
     )
 
 

@@ -24,3 +24,5 @@ SYNTH_DENSIFY_MODES = ("none", "nearest", "box", "inpaint")
 DEPTH_METHODS = ("none", "nearest", "linear", "ipbasic")
 DEFAULT_MAX_EDGE = 12.0
 DEPTH_U16_MAX_M = 65.534
+# sne_kornia.data.kitti.SATURATED_CHOICES
+DEPTH_SATURATED = ("invalid", "max")

@@ -6,11 +6,13 @@ The line printed is in percent; ``--json`` and ``-o FILE`` hold fractions in [0,
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
 from sne_kornia.cli._args import (
     DefaultsHelp,
+    add_depth_saturated,
     add_device,
     add_model_kwargs,
     add_model_source,
@@ -41,6 +43,7 @@ def register(subparsers) -> None:
     p.add_argument("--data-root", default=None, metavar="DIR", help="data folder (default: see --recipe)")
     p.add_argument("--batch-size", type=int, default=None, help="default: the run's evaluation batch size, else 1")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    add_depth_saturated(p)
     add_device(p)
     p.add_argument(
         "-o",
@@ -70,6 +73,7 @@ def _registry_scores(args: argparse.Namespace, source: str, data_root: str | Non
     from sne_kornia.engine.distributed import cleanup_distributed, init_distributed
     from sne_kornia.engine.evaluate import evaluate_model, recipe_split
     from sne_kornia.engine.loaders import make_eval_loader
+    from sne_kornia.engine.recipes import get_recipe
 
     info = init_distributed(check_device(args.device))
     try:
@@ -78,6 +82,8 @@ def _registry_scores(args: argparse.Namespace, source: str, data_root: str | Non
         cfg.recipe = args.recipe or loaded.recipe
         if cfg.recipe is None:
             raise ValueError(f"{loaded.source} names no data set: give --recipe NAME")
+        recipe = get_recipe(cfg.recipe)
+        cfg.depth_saturated = recipe.pick_saturated(args.depth_saturated, loaded.depth_saturated)
         batch = args.batch_size or cfg.eval_batch_size or 1
         loader = make_eval_loader(recipe_split(cfg, args.split, data_root), batch, info, args.workers)
         metrics = evaluate_model(
@@ -92,6 +98,9 @@ def _registry_scores(args: argparse.Namespace, source: str, data_root: str | Non
     finally:
         cleanup_distributed(info)
     metrics.update(split=args.split, checkpoint=loaded.source, epoch=loaded.epoch)
+    reading = recipe.depth_reading(cfg.depth_saturated)
+    if reading is not None:  # the scores depend on it (65535 as no depth or as 65.535 m)
+        metrics["depth_saturated"] = reading
     return metrics
 
 
@@ -117,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
             device=check_device(args.device),
             workers=args.workers,
             progress=progress_on(args),
+            depth_saturated=args.depth_saturated,
         )
     else:
         metrics = _registry_scores(args, source, data_root)
@@ -124,6 +134,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not is_main_process():
         return 0
+    if metrics.get("depth_saturated") == "max":  # the scores are not those of the default reading: say so
+        from sne_kornia.engine.recipes import saturated_note
+
+        why = "--depth-saturated max" if args.depth_saturated else f"what {metrics['checkpoint']} records"
+        print(saturated_note(why), file=sys.stderr)
     epoch = f"epoch {metrics['epoch']}" if metrics.get("epoch") is not None else "epoch unknown"
     write_results(
         metrics,

@@ -10,9 +10,11 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import sys
 
 from sne_kornia.cli._args import (
     DefaultsHelp,
+    add_depth_saturated,
     add_device,
     add_model_kwargs,
     add_model_source,
@@ -80,6 +82,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--batch-size", type=int, default=1, help="frames per forward pass")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    add_depth_saturated(p)
     add_device(p)
     p.add_argument("--no-normals", dest="normals", action="store_false", help="skip the normal images")
     p.add_argument("--overwrite", action="store_true", help="replace the results of an output folder that has some")
@@ -126,7 +129,13 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=args.progress,
         runtime=args.runtime,
+        depth_saturated=args.depth_saturated,
     )
+    if info["depth_saturated"] == "max":
+        from sne_kornia.engine.recipes import saturated_note
+
+        why = "--depth-saturated max" if args.depth_saturated else f"what {info['model']} records"
+        print(saturated_note(why), file=sys.stderr)
     print(
         f"wrote {info['frames']} frame(s) to {info['out']}: {', '.join(info['folders'])} "
         f"({info['model']}, {info['runtime']}; {info['seconds']:.2f} s, {info['frames_per_second']:.2f} frames/s)"

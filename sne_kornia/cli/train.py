@@ -92,6 +92,9 @@ def build_parser(p: argparse.ArgumentParser, recipe: str | None = None) -> argpa
     p.add_argument("--arch", default=None, help="zoo model name (default roadseg); see `sne-kornia zoo list`")
     p.add_argument("--setup", default=None, help="rgb, depth, sne-depth, rgbd, sne-rgbd (default sne-rgbd)")
     add_model_arguments(p)
+    from sne_kornia.cli._args import add_depth_saturated
+
+    add_depth_saturated(p)
     p.add_argument(
         "--run-dir", default=None, metavar="DIR", help="run folder (default runs/<recipe>/<arch>-<setup>-<stamp>)"
     )
@@ -151,6 +154,7 @@ _FIELDS = (
     "run_dir",
     "runs_root",
     "register_as",
+    "depth_saturated",
 )
 
 

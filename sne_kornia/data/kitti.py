@@ -55,6 +55,7 @@ __all__ = [
     "KITTI_SPLITS",
     "SATURATED_CHOICES",
     "KittiRoad",
+    "check_saturated",
     "kitti_frame_files",
     "write_kitti_frame",
 ]
@@ -64,6 +65,15 @@ SATURATED_CHOICES = ("invalid", "max")
 """How :class:`KittiRoad` reads the 16-bit code 65535: ``"invalid"`` (no depth, the default) or ``"max"``
 (65.535 m, as the SNE-RoadSeg authors' code reads it: what their released weights saw)."""
 KITTI_SPLITS = ("training", "testing")
+
+
+def check_saturated(saturated: str) -> str:
+    """``saturated`` if it is one of :data:`SATURATED_CHOICES`, else a ``ValueError`` naming the value."""
+    if saturated not in SATURATED_CHOICES:
+        raise ValueError(f"saturated must be 'invalid' or 'max', got {saturated!r} (how the depth code 65535 reads)")
+    return saturated
+
+
 _GT_CATEGORIES = {"road": KITTI_CATEGORIES, "lane": ("um",)}
 
 
@@ -112,7 +122,9 @@ class KittiRoad(RoadDataset):
             (>= 65.534 m) before it is reported as a finer unit (1/10 mm, say); ``None`` disables the check.
             Default 0.25 (the authors' maps: 1.5 %). See :mod:`sne_kornia.data.checks`.
         saturated: how the code 65535 reads: ``"invalid"`` (depth 0, default) or ``"max"`` (65.535 m, the
-            SNE-RoadSeg authors' reading; use it to evaluate their released weights as they were trained).
+            SNE-RoadSeg authors' reading; use it to evaluate their released weights as they were trained). The
+            recipes pick it from the model: their imported weights' card says ``input.depth_saturated = "max"``
+            (``sne-kornia evaluate / predict / train --depth-saturated`` overrides it).
 
     Each sample: ``rgb (3,H,W)``, ``depth (1,H,W)`` m, ``camera_matrix (3,3)``, ``label (H,W)`` (training),
     ``name``, ``original_size``, ``calib_path``.
@@ -137,8 +149,7 @@ class KittiRoad(RoadDataset):
         saturated: str = "invalid",
     ) -> None:
         super().__init__([], transform=transform, on_error=on_error)
-        if saturated not in SATURATED_CHOICES:
-            raise ValueError(f"saturated must be 'invalid' or 'max', got {saturated!r}")
+        check_saturated(saturated)
         plausible_median_m, max_saturated_fraction = check_unit_settings(plausible_median_m, max_saturated_fraction)
         if split not in KITTI_SPLITS:
             raise ValueError(f"split must be one of {KITTI_SPLITS}, got {split!r}")

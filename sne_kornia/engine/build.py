@@ -20,7 +20,7 @@ from torch import nn
 from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, check_finite_state, load_checkpoint
 from .config import TrainConfig
 
-__all__ = ["InferenceModel", "build_model", "load_model", "model_from_checkpoint"]
+__all__ = ["InferenceModel", "build_model", "load_model", "model_from_checkpoint", "weights_depth_saturated"]
 
 
 def build_model(cfg: TrainConfig, *, with_weights: bool = True) -> nn.Module:
@@ -93,6 +93,10 @@ class InferenceModel:
         source: ``"checkpoint PATH"`` or ``"registry entry NAME"``, for messages.
         epoch: the epoch of the checkpoint, or ``None`` when unknown.
         config: the run's :class:`TrainConfig` when known (checkpoints; registry entries made from a run).
+        depth_saturated: how its training data read the 16-bit depth code 65535 (``"invalid"`` or ``"max"``,
+            :data:`~sne_kornia.data.kitti.SATURATED_CHOICES`) when recorded: the card's ``input``
+            ``depth_saturated`` (the authors' imported model: ``"max"``), else the run's configuration; ``None``
+            when neither says (the default reading, ``"invalid"``).
     """
 
     model: nn.Module
@@ -102,6 +106,7 @@ class InferenceModel:
     source: str
     epoch: int | None
     config: TrainConfig | None
+    depth_saturated: str | None = None
 
 
 def load_model(
@@ -133,7 +138,14 @@ def load_model(
     if path.exists():
         model, cfg, ckpt = model_from_checkpoint(path, device, model_kwargs=model_kwargs)
         return InferenceModel(
-            model, cfg.size, cfg.amp, cfg.recipe, f"checkpoint {ckpt['path']}", ckpt.get("epoch"), cfg
+            model,
+            cfg.size,
+            cfg.amp,
+            cfg.recipe,
+            f"checkpoint {ckpt['path']}",
+            ckpt.get("epoch"),
+            cfg,
+            cfg.depth_saturated,
         )
     from zoo.hub.api import ModelRegistry, is_registry_name
 
@@ -169,4 +181,18 @@ def _registry_model(registry: Any, name: str, device: torch.device | str, model_
         source=f"registry entry {card.name!r}",
         epoch=int(epoch) if epoch is not None else None,
         config=cfg,
+        depth_saturated=card.input.get("depth_saturated") or (cfg.depth_saturated if cfg is not None else None),
     )
+
+
+def weights_depth_saturated(weights: Any, registry_root: str | os.PathLike | None = None) -> str | None:
+    """The depth reading (``"invalid"`` / ``"max"``) the registry entry named ``weights`` records in its card's
+    ``input``, or ``None``: no such record, or ``weights`` is a file or state_dict (no card to read)."""
+    if not isinstance(weights, str) or Path(weights).expanduser().exists():
+        return None
+    from zoo.hub.api import ModelRegistry, is_registry_name
+
+    registry = ModelRegistry(registry_root)
+    if not is_registry_name(weights) or weights.lower() not in registry:
+        return None  # zoo.create_model reports the unknown name when it loads the weights
+    return registry.card(weights.lower()).input.get("depth_saturated")

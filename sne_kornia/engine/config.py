@@ -113,6 +113,11 @@ class TrainConfig:
         register_as: when set, the best checkpoint is stored in the local model registry under this name at the
             end of the run (:func:`sne_kornia.engine.register_run`); an existing entry is refused before training
             unless ``overwrite``.
+        depth_saturated: how a recipe's 16-bit depth PNGs read the code 65535: ``"invalid"`` (no depth) or
+            ``"max"`` (65.535 m, the SNE-RoadSeg authors' reading). ``None``: what the registry entry named by
+            ``weights`` records (the authors' imported model: ``"max"``), else ``"invalid"``; :meth:`resolve`
+            writes the card's value. Left out of :meth:`to_dict` while ``None``, so configurations written
+            before the field existed keep their meaning and their comparison-cell keys.
     """
 
     recipe: str | None = None
@@ -156,6 +161,7 @@ class TrainConfig:
     test_fraction: float | None = None
     progress: bool = True
     register_as: str | None = None
+    depth_saturated: str | None = None
 
     def __post_init__(self) -> None:
         self.size = parse_size(self.size)
@@ -181,6 +187,11 @@ class TrainConfig:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0, got {self.workers!r}")
+        if self.depth_saturated is not None:
+            from sne_kornia.data.kitti import SATURATED_CHOICES
+
+            if self.depth_saturated not in SATURATED_CHOICES:
+                raise ValueError(f"depth_saturated must be None, 'invalid' or 'max', got {self.depth_saturated!r}")
         if self.register_as is not None:
             from zoo.hub.cards import check_name
 
@@ -210,12 +221,20 @@ class TrainConfig:
             # Record the estimator's settings in the run's config.json: a checkpoint then rebuilds with the
             # normals it was trained on, even after the library's defaults change.
             cfg.model_kwargs["sne"] = full_sne_settings(cfg.model_kwargs.get("sne") or {})
+        if cfg.depth_saturated is None and cfg.weights is not None and cfg.recipe is not None:
+            from sne_kornia.engine.build import weights_depth_saturated
+            from sne_kornia.engine.recipes import get_recipe
+
+            # the reading the weights were trained with, where the card records one and the recipe's depth has it
+            cfg.depth_saturated = get_recipe(cfg.recipe).pick_saturated(None, weights_depth_saturated(cfg.weights))
         cfg.__post_init__()
         return cfg
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["size"] = list(self.size) if self.size is not None else None
+        if d["depth_saturated"] is None:  # see the field: old configurations and cell keys stay as they were
+            del d["depth_saturated"]
         return d
 
     @classmethod

@@ -111,13 +111,10 @@ def evaluate_model(
 
 
 def recipe_split(cfg: TrainConfig, split: str, data_root: str | None = None) -> Dataset:
-    """The ``train / val / test`` data set of a run's recipe, resized to the run's network size."""
-    if cfg.recipe is None:
-        raise ValueError("this run was trained on data sets given in Python (no recipe): pass dataset=...")
-    from sne_kornia.engine.recipes import get_recipe
-
-    recipe = get_recipe(cfg.recipe)
-    sets = recipe.datasets(data_root or cfg.data_root, cfg.val_fraction, cfg.test_fraction)
+    """The ``train / val / test`` data set of a run's recipe, resized to the run's network size; 16-bit depth
+    reads the code 65535 as ``cfg.depth_saturated`` says (``None``: invalid)."""
+    recipe = _recipe(cfg)
+    sets = recipe.datasets(data_root or cfg.data_root, cfg.val_fraction, cfg.test_fraction, cfg.depth_saturated)
     if split not in sets:
         raise ValueError(f"split must be one of {sorted(sets)}, got {split!r}")
     if sets[split] is None:
@@ -136,6 +133,7 @@ def evaluate(
     device: str | None = None,
     workers: int = 0,
     progress: bool = True,
+    depth_saturated: str | None = None,
 ) -> dict[str, Any]:
     """Score a checkpoint: the paper's five metrics over ``dataset``, or over a recipe's ``split``.
 
@@ -145,18 +143,23 @@ def evaluate(
         recipe: recipe name (default: the run's); ``split`` and ``data_root`` select its data.
         batch_size: default: the run's evaluation batch size.
         device: default CUDA when available. Runs under ``torchrun`` too (scores summed over processes).
+        depth_saturated: how the recipe's 16-bit depth reads the code 65535, ``"invalid"`` or ``"max"``
+            (65.535 m, the SNE-RoadSeg authors' reading); default: the run's (``TrainConfig.depth_saturated``).
 
     Returns:
         ``{"accuracy", "precision", "recall", "fscore", "iou", "tp", "fp", "fn", "tn", "frames", "split",
-        "checkpoint", "epoch"}``.
+        "checkpoint", "epoch"}``, and ``"depth_saturated"`` (the reading used) for a recipe of 16-bit depth.
     """
     info: DistInfo = init_distributed(device)
     try:
         model, cfg, ckpt = model_from_checkpoint(checkpoint, info.device)
+        reading = None
         if dataset is None:
             if recipe is not None:
                 cfg.recipe = recipe
+            cfg.depth_saturated = _recipe(cfg).pick_saturated(depth_saturated, cfg.depth_saturated)
             dataset = recipe_split(cfg, split, data_root)
+            reading = _recipe(cfg).depth_reading(cfg.depth_saturated)
         else:
             dataset = TransformedDataset(dataset, ResizeSample(cfg.size)) if cfg.size else dataset
         loader = make_eval_loader(dataset, batch_size or cfg.eval_batch_size or 1, info, workers)
@@ -172,4 +175,14 @@ def evaluate(
     finally:
         cleanup_distributed(info)
     metrics.update(split=split, checkpoint=str(Path(ckpt.get("path", checkpoint))), epoch=int(ckpt["epoch"]))
+    if reading is not None:
+        metrics["depth_saturated"] = reading
     return metrics
+
+
+def _recipe(cfg: TrainConfig):
+    from sne_kornia.engine.recipes import get_recipe
+
+    if cfg.recipe is None:
+        raise ValueError("this run was trained on data sets given in Python (no recipe): pass dataset=...")
+    return get_recipe(cfg.recipe)

@@ -30,11 +30,11 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
-from sne_kornia.data.dataset import FrameFiles, RoadDataset
 from sne_kornia.io import write_image, write_rgb
 from sne_kornia.metrics import IGNORE_INDEX
 
 from .build import load_model
+from .frames import FrameTriples
 from .loaders import resize_sample
 from .precision import autocast_for
 
@@ -52,9 +52,6 @@ TP_COLOR = (0, 255, 0)
 FN_COLOR = (255, 0, 0)
 FP_COLOR = (0, 0, 255)
 OUTPUT_FOLDERS = ("prob", "label", "overlay", "normals")
-RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
-DEPTH_SUFFIXES = (".png", ".npy")
-CALIB_SUFFIXES = (".txt", ".npy")
 
 
 def kitti_result_name(name: str, gt: str = "road") -> str:
@@ -117,83 +114,6 @@ def overlay_prediction(rgb: np.ndarray, pred: np.ndarray, alpha: float = 0.5) ->
     out = rgb.astype(np.float32)
     out[pred] = (1 - alpha) * out[pred] + alpha * np.asarray(TP_COLOR, np.float32)
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
-
-
-def _files(path: Path, suffixes: tuple[str, ...], what: str) -> list[Path]:
-    if path.is_dir():
-        found = sorted(f for f in path.iterdir() if f.is_file() and f.suffix.lower() in suffixes)
-        if not found:
-            raise FileNotFoundError(f"{what} folder {path} holds no {' / '.join(suffixes)} files")
-        return found
-    if not path.is_file():
-        raise FileNotFoundError(f"{what} not found: {path}")
-    return [path]
-
-
-class FrameTriples(RoadDataset):
-    """Frames given as files: a colour image, a depth map and a camera file each (no data-set layout needed).
-
-    Args:
-        rgb: a colour image (8- or 16-bit PNG, JPEG) or a folder of them.
-        depth: the depth map of each image (16-bit PNG in millimetres, ``0`` = no depth, or ``.npy`` in metres) or
-            a folder of them named like the images (``rgb/a.png`` <-> ``depth/a.png``).
-        calib: one camera file for every frame, or a folder of them named like the images: a 3x3 matrix as text
-            or ``.npy``, or a KITTI calib file (its ``P<camera>`` gives the matrix).
-        camera: the KITTI camera index read from calib files (default 2, the left colour camera).
-
-    Raises:
-        FileNotFoundError: a file or folder is missing, or a frame has no depth / camera file (named).
-        ValueError: a folder of images with a single depth file (or the reverse), or two images of one name
-            (``a.png``, ``a.jpg``).
-
-    Samples are as the data sets' (:mod:`sne_kornia.data.sample`), without ``label``.
-    """
-
-    def __init__(
-        self, rgb: str | os.PathLike, depth: str | os.PathLike, calib: str | os.PathLike, *, camera: int = 2
-    ) -> None:
-        rgb, depth, calib = Path(rgb), Path(depth), Path(calib)
-        images = _files(rgb, RGB_SUFFIXES, "colour image")
-        if rgb.is_dir() != depth.is_dir():
-            raise ValueError(f"rgb {rgb} and depth {depth} must both be files or both be folders (named alike)")
-        stems: dict[str, Path] = {}
-        for image in images:
-            if stems.setdefault(image.stem, image) != image:
-                raise ValueError(
-                    f"{stems[image.stem]} and {image} share the name {image.stem!r}: their outputs would collide"
-                )
-        depths = _files(depth, DEPTH_SUFFIXES, "depth map")
-        by_stem = {f.stem: f for f in depths}
-        frames = []
-        for image in images:
-            d = by_stem.get(image.stem) if depth.is_dir() else depths[0]
-            if d is None:
-                raise FileNotFoundError(f"no depth map for {image} in {depth} (looked for {image.stem}.png / .npy)")
-            frames.append(FrameFiles(image.stem, image, d, calib=self._calib_of(image, calib)))
-        super().__init__(frames)
-        self.camera = camera
-
-    @staticmethod
-    def _calib_of(image: Path, calib: Path) -> Path:
-        if not calib.is_dir():
-            if not calib.is_file():
-                raise FileNotFoundError(f"camera file not found: {calib}")
-            return calib
-        for suffix in CALIB_SUFFIXES:
-            if (calib / f"{image.stem}{suffix}").is_file():
-                return calib / f"{image.stem}{suffix}"
-        raise FileNotFoundError(f"no camera file for {image} in {calib} (looked for {image.stem}.txt / .npy)")
-
-    def load_frame(self, frame: FrameFiles) -> dict[str, Any]:
-        from sne_kornia.data.checks import check_sizes, read_file, sample_camera_matrix
-        from sne_kornia.data.sample import to_sample
-        from sne_kornia.io import read_camera_matrix, read_depth, read_rgb
-
-        rgb = read_file(read_rgb, frame.rgb, "colour image")
-        depth = read_file(read_depth, frame.depth, "depth map")
-        check_sizes({frame.rgb: rgb.shape[:2], frame.depth: depth.shape[:2]})
-        k = read_file(lambda p: read_camera_matrix(p, camera=self.camera), frame.calib, "camera file")
-        return to_sample(rgb, depth, sample_camera_matrix(k, frame.calib), frame.name)
 
 
 def existing_results(out_dir: str | os.PathLike) -> list[Path]:
@@ -343,15 +263,15 @@ def _predict_loop(model, loader, out, device, amp, sne, folders, total, progress
     return frames
 
 
-def _input_dataset(root: Path, fmt: str, split: str | None) -> Dataset:
+def _input_dataset(root: Path, fmt: str, split: str | None, saturated: str) -> Dataset:
     import sne_kornia.data as data
 
     if fmt == "kitti":
         if (root / "image_2").is_dir():  # a split folder itself (data_road/testing)
-            return data.KittiRoad(root.parent, split=root.name)
+            return data.KittiRoad(root.parent, split=root.name, saturated=saturated)
         if split is None:
             split = "testing" if (root / "testing").is_dir() else "training"
-        return data.KittiRoad(root, split=split)
+        return data.KittiRoad(root, split=split, saturated=saturated)
     if fmt == "synthia":
         return data.Synthia(root)
     if fmt == "r2d":
@@ -382,6 +302,7 @@ def predict(
     overwrite: bool = False,
     progress: bool = True,
     runtime: str = "torch",
+    depth_saturated: str | None = None,
 ) -> dict[str, Any]:
     """Predict every frame of a data folder, or of files given one by one, and write the maps under ``out_dir``.
 
@@ -400,9 +321,13 @@ def predict(
         overwrite: replace the results in ``out_dir`` (else a folder with results is refused).
         runtime: ``torch`` (eager, under ``torch.inference_mode``) or ``onnx``: the model exported at ``size``
             to ``out_dir/model.onnx`` and run by ONNX Runtime on the CPU (:mod:`sne_kornia.engine.onnx_runtime`).
+        depth_saturated: how 16-bit depth PNGs (KITTI layout, or ``frames``) read the code 65535: ``"invalid"``
+            or ``"max"`` (65.535 m, the SNE-RoadSeg authors' reading); default: what the model records
+            (:attr:`~sne_kornia.engine.build.InferenceModel.depth_saturated`), else ``"invalid"``.
 
     Returns:
-        see :func:`predict_dataset`, plus ``"model"``: where the model came from, and ``"runtime"``.
+        see :func:`predict_dataset`, plus ``"model"``: where the model came from, ``"runtime"``, and
+        ``"depth_saturated"``: the reading used (``None`` for data without the code: SYNTHIA-SF, R2D).
     """
     if runtime not in ("torch", "onnx"):
         raise ValueError(f"runtime must be 'torch' or 'onnx', got {runtime!r}")
@@ -413,14 +338,20 @@ def predict(
     if frames is not None:
         if len(frames) != 3:
             raise ValueError(f"frames must be (rgb, depth, calib), got {len(frames)} item(s)")
-        dataset: Dataset = FrameTriples(*frames, camera=camera)
+        dataset: Dataset = FrameTriples(*frames, camera=camera, saturated=depth_saturated or "invalid")
     loaded = load_model(model, dev, model_kwargs=model_kwargs)
-    if input_root is not None:
+    reading: str | None = depth_saturated or loaded.depth_saturated or "invalid"
+    if frames is not None:
+        dataset.saturated = reading  # type: ignore[attr-defined]  # the model's record, known now
+    else:
         root = Path(input_root)
         if not root.exists():
             raise FileNotFoundError(f"input folder not found: {root}")
         fmt = input_format or _FORMAT_OF_RECIPE.get(loaded.recipe or "kitti", "kitti")
-        dataset = _input_dataset(root, fmt, split)
+        if fmt != "kitti" and depth_saturated == "max":
+            raise ValueError(f"depth_saturated='max' reads the 16-bit depth code 65535 of KITTI data; {fmt} has none")
+        dataset = _input_dataset(root, fmt, split, reading)
+        reading = reading if fmt == "kitti" else None
     size = size or loaded.size
     if size is None:
         raise ValueError(f"{loaded.source} records no network input size: give one (--size HxW)")
@@ -445,4 +376,4 @@ def predict(
         progress=progress,
         source=loaded.source,
     )
-    return {**info, "model": loaded.source, "runtime": runtime}
+    return {**info, "model": loaded.source, "runtime": runtime, "depth_saturated": reading}

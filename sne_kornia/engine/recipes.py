@@ -23,7 +23,7 @@ from torch.utils.data import Dataset
 
 from sne_kornia.data.splits import split_names
 
-__all__ = ["Recipe", "add_recipe", "get_recipe", "list_recipes", "split_names"]
+__all__ = ["Recipe", "add_recipe", "get_recipe", "list_recipes", "saturated_note", "split_names"]
 
 Splits = dict[str, Dataset | None]
 
@@ -39,13 +39,16 @@ class Recipe:
         data_root: default data folder.
         layout: the expected folder layout (shown in errors and by :meth:`describe`).
         build: ``build(root, recipe, val_fraction, test_fraction) -> {"train", "val", "test"}`` data sets
-            (``test`` may be ``None``); the data sets return samples at their size on disk.
+            (``test`` may be ``None``); the data sets return samples at their size on disk. With
+            ``reads_u16_depth`` it also takes ``saturated=`` (see :meth:`datasets`).
         prepare: optional ``prepare(root, recipe)`` run before ``build`` (e.g. generate missing data).
         epochs, batch_size, patience: training defaults (patience in epochs without a better validation
             F-score; 0 disables early stopping).
         val_fraction, test_fraction, split_seed: how ``build`` shares the frames out, unless ``split_folders``.
         split_folders: the data set comes split into folders; the fractions do not apply.
         extra: recipe-specific settings (e.g. the synthetic generator's frame count).
+        reads_u16_depth: its depth is 16-bit millimetre PNGs (KITTI layout), whose code 65535 can be read two
+            ways (:data:`~sne_kornia.data.kitti.SATURATED_CHOICES`); ``build`` then takes ``saturated=``.
     """
 
     name: str
@@ -63,6 +66,7 @@ class Recipe:
     split_seed: int = 0
     split_folders: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+    reads_u16_depth: bool = False
 
     def defaults(self) -> dict[str, Any]:
         """The :class:`~sne_kornia.engine.TrainConfig` fields this recipe fills when they are unset."""
@@ -77,9 +81,20 @@ class Recipe:
         }
 
     def datasets(
-        self, root: str | Path | None = None, val_fraction: float | None = None, test_fraction: float | None = None
+        self,
+        root: str | Path | None = None,
+        val_fraction: float | None = None,
+        test_fraction: float | None = None,
+        saturated: str | None = None,
     ) -> Splits:
-        """The ``train / val / test`` data sets under ``root`` (default :attr:`data_root`)."""
+        """The ``train / val / test`` data sets under ``root`` (default :attr:`data_root`).
+
+        Args:
+            saturated: how 16-bit depth PNGs read the code 65535: ``"invalid"`` (no depth) or ``"max"``
+                (65.535 m, the SNE-RoadSeg authors' reading); ``None``: ``"invalid"``. Recipes whose depth has
+                no such code (:attr:`reads_u16_depth` False) take ``None`` or ``"invalid"`` only.
+        """
+        options = self._depth_options(saturated)
         root = Path(root if root is not None else self.data_root)
         if self.prepare is not None:
             self.prepare(root, self)
@@ -92,7 +107,34 @@ class Recipe:
             self,
             self.val_fraction if val_fraction is None else val_fraction,
             self.test_fraction if test_fraction is None else test_fraction,
+            **options,
         )
+
+    def pick_saturated(self, given: str | None, recorded: str | None) -> str | None:
+        """The ``saturated`` to build with: ``given`` (an explicit choice; :meth:`datasets` refuses ``"max"``
+        where the depth has no code 65535), else the model's ``recorded`` reading where it applies."""
+        if given is not None:
+            return given
+        return recorded if self.reads_u16_depth else None
+
+    def depth_reading(self, saturated: str | None) -> str | None:
+        """What the code 65535 reads as in this recipe's data sets for ``saturated`` (``"invalid"`` or ``"max"``),
+        or ``None`` where its depth has no such code."""
+        return (saturated or "invalid") if self.reads_u16_depth else None
+
+    def _depth_options(self, saturated: str | None) -> dict[str, str]:
+        from sne_kornia.data.kitti import SATURATED_CHOICES
+
+        if saturated is not None and saturated not in SATURATED_CHOICES:
+            raise ValueError(f"saturated must be None, 'invalid' or 'max', got {saturated!r}")
+        if not self.reads_u16_depth:
+            if saturated == "max":  # refused, not ignored: the caller asked for a reading this data cannot give
+                raise ValueError(
+                    f"recipe {self.name!r}: its depth has no 16-bit code 65535, so saturated='max' (65535 read as "
+                    "65.535 m) does not apply; use saturated=None"
+                )
+            return {}
+        return {"saturated": saturated or "invalid"}
 
     def describe(self) -> str:
         """The recipe as text: data, input size, training defaults and splits.
@@ -157,10 +199,26 @@ def _split_dataset(full, recipe: Recipe, val_fraction: float, test_fraction: flo
     return {k: (full.subset(v) if v else None) for k, v in parts.items()}
 
 
-def _build_kitti(root: Path, recipe: Recipe, val_fraction: float, test_fraction: float) -> Splits:
+def _build_kitti(
+    root: Path, recipe: Recipe, val_fraction: float, test_fraction: float, saturated: str = "invalid"
+) -> Splits:
     from sne_kornia.data import KittiRoad
 
-    return _split_dataset(KittiRoad(root, split="training"), recipe, val_fraction, test_fraction)
+    full = KittiRoad(root, split="training", saturated=saturated)
+    return _split_dataset(full, recipe, val_fraction, test_fraction)
+
+
+def saturated_note(why: str) -> str:
+    """The line commands print when the depth code 65535 is read as 65.535 m; ``why`` says who asked for it.
+
+    Example:
+        >>> saturated_note("--depth-saturated").startswith("note: depth code 65535 read as 65.535 m")
+        True
+    """
+    return (
+        f"note: depth code 65535 read as 65.535 m, the SNE-RoadSeg authors' reading (depth_saturated='max', "
+        f"from {why}); the default reads it as no depth (--depth-saturated invalid)"
+    )
 
 
 def _build_synthia(root: Path, recipe: Recipe, val_fraction: float, test_fraction: float) -> Splits:
@@ -209,7 +267,7 @@ def _prepare_synthetic(root: Path, recipe: Recipe) -> None:
 KITTI_LAYOUT = """\
   ROOT/training/image_2/um_000000.png           RGB
   ROOT/training/gt_image_2/um_road_000000.png   ground truth (magenta road, red not-road, black ignore)
-  ROOT/training/depth_u16/um_000000.png         depth, uint16 millimetres (0 = invalid)
+  ROOT/training/depth_u16/um_000000.png         depth, uint16 millimetres (0 = invalid; 65535: invalid or 65.535 m)
   ROOT/training/calib/um_000000.txt             KITTI calibration (P2 gives the camera matrix)
   ROOT/testing/...                              same without gt_image_2 (for predict)"""
 
@@ -233,6 +291,7 @@ add_recipe(
         data_root="data/kitti/data_road",
         layout=KITTI_LAYOUT,
         build=_build_kitti,
+        reads_u16_depth=True,
     )
 )
 add_recipe(
@@ -271,5 +330,6 @@ add_recipe(
         batch_size=4,
         patience=5,
         extra={"frames": 40, "test_frames": 4, "seed": 0},
+        reads_u16_depth=True,
     )
 )

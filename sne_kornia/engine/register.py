@@ -110,6 +110,8 @@ def _run_fields(cfg: TrainConfig, ckpt: Mapping[str, Any], scores: dict[str, Any
     }
     if cfg.size is not None:
         fields["input"] = {"size": list(cfg.size)}
+    if cfg.depth_saturated is not None:  # how its data read the depth code 65535: evaluate reads it so again
+        fields["input"] = {**fields.get("input", {}), "depth_saturated": cfg.depth_saturated}
     return fields
 
 

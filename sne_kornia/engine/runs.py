@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -88,21 +89,25 @@ def resume_config(run_dir: str | Path, **overrides: Any) -> TrainConfig:
 def run_datasets(cfg: TrainConfig, main: bool, datasets: dict[str, Dataset | None] | None) -> dict[str, Dataset | None]:
     """The run's ``{"train", "val", "test"}`` data sets: those given, else the recipe's (empty ones become None).
 
-    A recipe may generate its data: rank 0 does it (or fails) before the other ranks read it.
+    A recipe may generate its data: rank 0 does it (or fails) before the other ranks read it. Its 16-bit depth
+    reads the code 65535 as ``cfg.depth_saturated`` says; rank 0 prints a line when that is 65.535 m.
     """
     if datasets is None:
         if cfg.recipe is None:
             raise ValueError("give a recipe (cfg.recipe) or the data sets (datasets={'train': ..., 'val': ...})")
-        from sne_kornia.engine.recipes import get_recipe
+        from sne_kornia.engine.recipes import get_recipe, saturated_note
 
         recipe = get_recipe(cfg.recipe)
         built: dict[str, Any] = {}
+        args = (cfg.data_root, cfg.val_fraction, cfg.test_fraction, cfg.depth_saturated)
 
         def build() -> None:  # returns nothing: only success or the error travels to the other ranks
-            built["sets"] = recipe.datasets(cfg.data_root, cfg.val_fraction, cfg.test_fraction)
+            built["sets"] = recipe.datasets(*args)
 
         on_main(build)
-        datasets = built["sets"] if main else recipe.datasets(cfg.data_root, cfg.val_fraction, cfg.test_fraction)
+        datasets = built["sets"] if main else recipe.datasets(*args)
+        if main and recipe.depth_reading(cfg.depth_saturated) == "max":
+            print(saturated_note("the run's configuration: given, or recorded by its weights' card"), file=sys.stderr)
     datasets = {k: (v if v is not None and len(v) > 0 else None) for k, v in datasets.items()}
     if datasets.get("train") is None:
         raise ValueError("the training data set is missing or empty (datasets['train'])")

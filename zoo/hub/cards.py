@@ -58,6 +58,8 @@ CARD_KINDS = ("model", "backbone")
 _NAME = re.compile(r"^[a-z0-9][a-z0-9._-]{0,99}$")
 # weights.file: a plain file name in the entry's folder (no folder part, nothing to climb out of it with).
 _FILE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
+# input.depth_saturated: sne_kornia.data.kitti.SATURATED_CHOICES (the zoo is usable without the data package)
+_DEPTH_READINGS = ("invalid", "max")
 
 
 def check_name(name: str) -> str:
@@ -108,7 +110,9 @@ class ModelCard:
         sne: SNE settings of ``sne-*`` models (``{"official": True}`` for the authors' normals).
         model_kwargs: further :func:`zoo.create_model` keywords (e.g. RoadSeg's ``head="official"``).
         input: what the network expects: ``size`` ``[H, W]`` it was trained at, ``rgb_normalization``,
-            ``depth_scale``, and free-form ``notes``.
+            ``depth_scale``, ``depth_saturated`` (how its data read the 16-bit depth code 65535: ``"invalid"``,
+            no depth, the default when absent, or ``"max"``, 65.535 m as the SNE-RoadSeg authors read it; the
+            recipes' KITTI data sets read it so for this model), and free-form ``notes``.
         dataset: the data set the weights were trained on (``"kitti"``...), if known.
         training: recipe and configuration the weights were trained with.
         scores: validation / test metrics (e.g. ``{"test": {"fscore": 0.97, ...}}``).
@@ -164,6 +168,12 @@ class ModelCard:
             raise ValueError(
                 f"card {self.name!r}: weights.file must be the name of a file in the entry's own folder "
                 f"(e.g. 'weights.safetensors'), not a path: got {file!r}"
+            )
+        reading = self.input.get("depth_saturated")
+        if reading is not None and reading not in _DEPTH_READINGS:
+            raise ValueError(
+                f"card {self.name!r}: input.depth_saturated must be 'invalid' or 'max' (how 16-bit depth reads "
+                f"the code 65535), got {reading!r}"
             )
         if self.sne is not None and not isinstance(self.sne, Mapping):
             raise ValueError(f"card {self.name!r}: sne must be a dict of SNE settings or null, got {self.sne!r}")

@@ -1,7 +1,8 @@
 """Importers: a weights file becomes what the store keeps, a model (or a backbone state_dict) and its card.
 
 - the SNE-RoadSeg authors' released checkpoint: RoadSeg of the depth its keys tell, their head and SNE, and their
-  input convention (:data:`AUTHORS_INPUT_NOTE`);
+  input convention (:data:`AUTHORS_INPUT_NOTE`; ``input.depth_saturated = "max"``: their loader reads the 16-bit
+  depth code 65535 as 65.535 m, and evaluate / predict / train through a KITTI recipe read it so too);
 - a torchvision / timm ImageNet ResNet, VGG or DenseNet: a backbone entry;
 - a state_dict of a zoo network, described by the caller (``arch``, ``setup``...).
 
@@ -143,7 +144,8 @@ def _model_from_file(path: Path, described: FileDescription) -> tuple[nn.Module,
         _load(model, _with_counters(model.net.convert_state_dict(state), model.net), path)
         info = {
             "layout": found["layout"],
-            "input": {"size": [384, 1248], "notes": AUTHORS_INPUT_NOTE},
+            # their loader reads the depth code 65535 as 65.535 m: the recipes' KITTI data sets do so for this model
+            "input": {"size": [384, 1248], "depth_saturated": "max", "notes": AUTHORS_INPUT_NOTE},
             "description": f"SNE-RoadSeg (Fan et al., ECCV 2020), the authors' released {found['backbone']} weights",
             "dataset": "kitti" if "kitti" in path.name.lower() else None,
             "training": {"recipe": "the authors' release (SNE-RoadSeg, ECCV 2020)"},
