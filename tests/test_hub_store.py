@@ -189,3 +189,38 @@ def test_read_only_registry_can_be_read(registry_root, monkeypatch, tiny_unet):
         zoo.save_pretrained(tiny_unet(), "n")
     assert list((registry_root / ".staging").iterdir()) == []
     assert zoo.list_pretrained() == ["m"]
+
+
+def test_a_sweep_never_takes_a_save_that_is_opening_its_folder(registry_root, tiny_unet, monkeypatch):
+    # The window that made test_two_processes_saving_at_once flaky under load: a save has made its staging
+    # folder's .owner but not locked it yet, and another writer sweeps. Here the other writer is a thread (flock
+    # locks of two open files conflict within a process too); it must wait for the registry's lock, not take the
+    # folder for a dead writer's.
+    import builtins
+    import threading
+
+    import zoo.hub.staging as staging
+
+    store = ModelRegistry()
+    others: list[threading.Thread] = []
+
+    def other_writer_sweeps():
+        with store._lock(exclusive=True):
+            staging.sweep(store.root / ".staging", store.root)
+
+    def open_then_let_another_writer_sweep(path, mode="r", *args, **kw):
+        handle = builtins.open(path, mode, *args, **kw)
+        if str(path).endswith(staging.OWNER_FILE) and mode == "a+" and not others:  # the save's own .owner
+            others.append(threading.Thread(target=other_writer_sweeps))
+            others[0].start()
+            others[0].join(timeout=2.0)  # before the fix it swept the folder here; now it waits for the lock
+        return handle
+
+    monkeypatch.setattr(staging, "open", open_then_let_another_writer_sweep, raising=False)
+    zoo.save_pretrained(tiny_unet(), "m")
+    assert others, "the save did not open a staging folder"
+    others[0].join(timeout=30)  # it sweeps once the save has released the registry's lock
+    assert not others[0].is_alive()
+    store.verify("m")
+    assert store.names() == ["m"]
+    assert list((store.root / ".staging").iterdir()) == []

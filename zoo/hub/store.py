@@ -269,15 +269,17 @@ class WeightsStore:
                 "(--overwrite) to replace it"
             )
         staging = self.root / _STAGING
-        with self._lock(exclusive=True):
-            sweep(staging, self.root)  # first: a killed save's leftovers may be what fills the disk
         target = self._dir(name)
         what = f"cannot save registry entry {name!r} in {self.root}"
         staged = StagedFolder(staging, name)
-        try:
-            staged.open()
-        except OSError as exc:
-            raise write_error(exc, what=what, target=staging, folder=self.root, needed=0) from exc
+        with self._lock(exclusive=True):
+            sweep(staging, self.root)  # first: a killed save's leftovers may be what fills the disk
+            # Under the lock: between making its .owner and locking it, a folder looks like a dead writer's to
+            # another process's sweep (which always runs under this lock), and was deleted under a live save.
+            try:
+                staged.open()
+            except OSError as exc:
+                raise write_error(exc, what=what, target=staging, folder=self.root, needed=0) from exc
         trash = None
         try:
             try:
