@@ -184,3 +184,18 @@ def test_the_readings_and_the_train_option_are_one_list():
     assert _choices.DEPTH_SATURATED == SATURATED_CHOICES == cards._DEPTH_READINGS
     args = build_parser(argparse.ArgumentParser()).parse_args(["--recipe", "kitti", "--depth-saturated", "max"])
     assert given_fields(args)["depth_saturated"] == "max"
+
+
+def test_a_run_saved_before_the_field_keeps_its_reading_on_resume(tmp_path):
+    # A run from the authors' weights saved before depth_saturated existed read 65535 as invalid: resuming it must
+    # not switch to the card's 65.535 m mid-run; a run without weights has nothing to fill.
+    from sne_kornia.engine.runs import resume_config
+
+    for weights, expected in (("authors-roadseg", "invalid"), (None, None)):
+        run = tmp_path / f"run-{weights}"
+        run.mkdir()
+        saved = TrainConfig(arch="roadseg", setup="sne-rgbd", recipe="kitti", weights=weights).to_dict()
+        assert "depth_saturated" not in saved
+        (run / "config.json").write_text(json.dumps(saved))
+        assert resume_config(run).depth_saturated == expected
+        assert resume_config(run, depth_saturated="max").depth_saturated == "max"

@@ -81,6 +81,13 @@ def resume_config(run_dir: str | Path, **overrides: Any) -> TrainConfig:
     the resumed step on; with the paper's constant learning rate nothing else changes.
     """
     cfg = TrainConfig.load(Path(run_dir) / "config.json")
+    if cfg.depth_saturated is None and cfg.weights is not None and cfg.recipe is not None:
+        from sne_kornia.engine.recipes import get_recipe
+
+        if get_recipe(cfg.recipe).reads_u16_depth:
+            # Saved before the field existed: the run read 65535 as invalid, and keeps doing so (the trainer's
+            # resolve() would otherwise take the reading of its --weights card and change the data mid-run).
+            cfg = dataclasses.replace(cfg, depth_saturated="invalid")
     cfg = dataclasses.replace(cfg, **overrides)
     cfg.run_dir = str(run_dir)
     return cfg
