@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -143,6 +144,10 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
     text = doc.read_text()
     assert "in-distribution test" in text and "lighting-shift test" in text
     assert "| unet | sne-depth | 2 |" in text
+    # the machine time the cells took: their wall times x threads / cores, as the report says
+    cells = [json.loads(p.read_text()) for p in (out / "cells").glob("*/cell.json")]
+    machine_h = sum(c["wall_s"] * c["threads"] for c in cells) / os.cpu_count() / 3600
+    assert f"about {machine_h:.2f} h of this machine" in text
     assert "Cells not run yet" in text and "ablation roadseg resnet18 none: sne-rgbd/s0" in text
     figs = tmp_path / "doc" / "comparison"
     for name in ("delta_fscore.png", "sheet_unet.png", "radar_unet_test.png", "radar_unet_shift.png"):

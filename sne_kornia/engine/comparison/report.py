@@ -158,13 +158,17 @@ def write_report(
     ablation = [r for r in rows if r["table"] == "ablation"]
     train_s = sum(r["wall_s"] for r in records)
     threads = sorted({r.get("threads") for r in records})
+    # Each cell holds `threads` cores for its wall time: on a machine kept full, the study takes about this long.
+    machine_s = sum(r["wall_s"] * (r.get("threads") or 1) for r in records) / (os.cpu_count() or 1)
     lines = [
         f"# With and without SNE: the `{profile.name}` profile",
         "",
         f"Written by `sne-kornia compare --profile {profile.name}` from its cache ({len(records)} of "
         f"{len(planned)} planned cells done). Machine: {_cpu_name()}, {os.cpu_count()} CPUs; each cell ran with "
         f"{', '.join(map(str, threads))} thread(s); torch {torch.__version__}. "
-        f"Training and scoring time summed over cells: {train_s / 3600:.2f} h"
+        f"Training and scoring time summed over cells: {train_s / 3600:.2f} h, so about "
+        f"{machine_s / 3600:.2f} h of this machine with its cores kept busy (each cell's wall time x its threads "
+        f"/ {os.cpu_count()} cores)"
         + (f"; wall time of the sitting {wall_time_s / 3600:.2f} h" if wall_time_s else "")
         + ".",
         "",
