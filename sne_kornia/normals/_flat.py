@@ -92,11 +92,15 @@ def window_all(valid: Tensor, pad: int) -> Tensor:
 
 
 #: A neighbour's inverse-depth difference at most this many units of rounding of ``D_c`` (``ulps * eps * D_c``) is
-#: rounding noise, not a slope: the candidate normal through it is a ratio of two rounding errors (on a plane that
-#: faces the camera within 1e-16 such candidates turned SNE 16 deg off), so it counts as no candidate, as an exact
-#: 0 always did. The computed ``D`` carries a few roundings (``1 / Z``, the per-image scale, the input's own cast),
-#: so the bound sits above them; real slopes are thousands of units (1 mm at 50 m in float32 is ~170).
-NOISE_ULPS = 8.0
+#: rounding, not a slope: the computed ``D`` carries a few roundings (``1 / Z``, the per-image scale, the input's
+#: own cast), so such a difference is wrong by several percent or wholly noise, and the candidate normal through it
+#: is a ratio of rounding errors (on a plane facing the camera within 1e-16 those turned SNE 16 deg off). It counts
+#: as no candidate, as an exact 0 always did. The bound trades two errors: a larger one drops more ill-conditioned
+#: candidates, but a plane whose every difference is below it gets the optical axis (off by its tilt, up to
+#: ulps * eps * f rad: 0.2 deg in float32 at f = 2000). Real data stays untouched: 1 mm at 65 m (KITTI's farthest
+#: 16-bit depth) is ~128 units in float32, and the KITTI frame's normals are bit-identical with and without it.
+#: The 3F2N median does not use it (the median rejects a noisy candidate by itself).
+NOISE_ULPS = 16.0
 
 
 def inverse_noise_bound(d_c: Tensor, out: Tensor | None = None) -> Tensor:

@@ -77,8 +77,9 @@ def normals_from_inverse_depth(
         z = torch.addcmul(acc_s, w_, scale, value=-1.0)
         facing = acc_s  # n . P / Z = w A + z = S
     else:
-        values, defined = _candidates_3f2n(img, d_c, g_u, g_v)
-        cand, ok = _combine_3f2n(values, defined, median=method == "3f2n-median")
+        median = method == "3f2n-median"
+        values, defined = _candidates_3f2n(img, d_c, g_u, g_v, median)
+        cand, ok = _combine_3f2n(values, defined, median=median)
         z = cand - w_
         facing = cand  # w + z
     if plain or torch.is_grad_enabled():
@@ -192,8 +193,11 @@ def _orient_and_normalise(
         degenerate = torch.logical_or(degenerate, torch.le(norm2, tiny, out=buf.small), out=buf.degenerate)
     if ok is not None:
         degenerate = torch.logical_or(degenerate, ~ok, out=buf.degenerate)
-    if not buf.inplace:  # keeps rsqrt's backward finite where the value is discarded anyway
-        norm2 = torch.where(degenerate, 1.0, norm2)
+    dropped = torch.logical_or(degenerate, torch.logical_not(inside, out=buf.dropped), out=buf.dropped)
+    if not buf.inplace:
+        # keeps rsqrt's backward finite where the value is discarded anyway: its gradient there is 0, but
+        # 0 * rsqrt(norm2)^3 is NaN where a tiny norm2 outside the valid windows overflowed the cube
+        norm2 = torch.where(dropped, 1.0, norm2)
     inv_norm = torch.rsqrt(norm2, out=buf.inv_norm)
     axis = 1.0 if orientation == "away" else -1.0
     if facing is None and orientation != "ny_nonpositive":
@@ -211,7 +215,6 @@ def _orient_and_normalise(
             )
             flip = torch.logical_or(torch.gt(n_y, 0, out=buf.flip), level, out=buf.flip)
         factor = torch.where(flip, torch.neg(inv_norm, out=buf.neg_inv), inv_norm, out=buf.factor)
-    dropped = torch.logical_or(degenerate, torch.logical_not(inside, out=buf.dropped), out=buf.dropped)
     factor = masked_fill(factor, dropped, 0.0, buf)
     xy = factor if scale is None else torch.mul(scale, factor, out=buf.xy)
     on_axis = torch.logical_and(degenerate, inside, out=buf.axis)
@@ -220,15 +223,17 @@ def _orient_and_normalise(
     return torch.mul(n_x, xy, out=out_x), torch.mul(n_y, xy, out=out_y), z_out
 
 
-def _candidates_3f2n(img: Flat, d_c: Tensor, g_u: Tensor, g_v: Tensor) -> tuple[Tensor, Tensor]:
-    """The 8 candidates (n_z,i + w), (B, 8, L), and which are defined (delta_i above rounding noise)."""
+def _candidates_3f2n(img: Flat, d_c: Tensor, g_u: Tensor, g_v: Tensor, median: bool) -> tuple[Tensor, Tensor]:
+    """The 8 candidates (n_z,i + w), (B, 8, L), and which are defined: delta_i != 0 for the median, above
+    rounding noise (:data:`~sne_kornia.normals._flat.NOISE_ULPS`) for the mean."""
     values, defined = [], []
-    inv_bound = inverse_noise_bound(d_c)
+    inv_bound = None if median else inverse_noise_bound(d_c)
     for du, dv in PAIRS:
         d_s = slope_times_depth(g_u, g_v, d_c, du, dv)
         for sign in (1, -1):
             delta = img.at(sign * img.offset(du, dv)) - d_c
-            ok = resolved_sign(delta, inv_bound) != 0
+            # the median rejects a noisy candidate by itself; dropping one could only empty a well-posed pixel
+            ok = (delta != 0) if median else (resolved_sign(delta, inv_bound) != 0)
             values.append((d_s * sign) / torch.where(ok, delta, torch.ones_like(delta)))
             defined.append(ok)
     return torch.stack(values, dim=1), torch.stack(defined, dim=1)

@@ -59,8 +59,8 @@ Conventions (all methods, ``official=False``):
   distance. The scale is a constant for autograd.
 - float16 / bfloat16 inputs are computed in float32 and the result is cast back; so is the gradient (float16: inf
   only where the float32 gradient exceeds 65504, at depths of a few millimetres).
-- SNE and 3F2N take no candidate from a neighbour whose inverse-depth difference is at rounding level (at most
-  ``NOISE_ULPS = 8`` units of rounding of the pixel's value): it is a ratio of two rounding errors, not a slope.
+- SNE and the 3F2N mean take no candidate from a neighbour whose inverse-depth difference is at rounding level (at most
+  ``NOISE_ULPS = 16`` units of rounding of the pixel's value): it is a ratio of two rounding errors, not a slope.
 - Implementation (where to look): the checks are :mod:`sne_kornia.normals.checks`. ``"tangent"`` (the default)
   has two implementations: on the CPU without autograd, :mod:`sne_kornia.normals._tangent` runs the whole
   estimate in cache-sized chunks of rows with float ops only (the work is memory-bound); on other devices, with

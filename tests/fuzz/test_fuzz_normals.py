@@ -345,12 +345,14 @@ def test_huge_disparity_gradients(top, method, seed, fuzz_tally):
 # -- planes: the normal is known exactly --------------------------------------------------------------------------
 
 
-#: round-off on an exact plane, degrees: 0.1 in float32, 1e-3 in float64, for every method. The paper's SNE and the
-#: 3F2N mean have their own test (test_planes_candidate_methods): they weighed in candidates along a direction of
-#: (almost) constant depth, whose value rounding decided -- 16.4 deg off in float64 for a camera-facing plane tilted
-#: by 1e-16, 2.1 deg in float32 at 14 deg of tilt -- until a difference at rounding level stopped counting as a
-#: candidate (sne_kornia.normals._flat.NOISE_ULPS).
+#: round-off on an exact plane, degrees: 0.1 in float32, 1e-3 in float64, for the tangent plane and the 3F2N median.
+#: The paper's SNE and the 3F2N mean have their own test and bound (test_planes_candidate_methods): they weigh every
+#: neighbour's candidate equally, and one along a direction of (almost) constant depth is ill-conditioned. Pure
+#: rounding noise there made them 16.4 deg off in float64 (a camera-facing plane tilted by 1e-16) until a
+#: difference of at most NOISE_ULPS units stopped counting (sne_kornia.normals._flat); just above that bound the
+#: rounding still tilts the result, by at most 0.41 deg in 12,000 planes drawn near those directions.
 PLANE_TOL_DEG_F32 = 0.1
+CANDIDATE_TOL_DEG = 1.0
 CANDIDATE_METHODS = ("sne", "3f2n-mean")
 
 
@@ -369,8 +371,17 @@ def planes(draw):
     return dtype, h, w, torch.tensor([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]], dtype=torch.float64), n, dist
 
 
+#: found by the long profile while the bound also applied to the 3F2N median (at 64 units): every difference of
+#: this float32 plane, tilted 0.45 deg, sits at ~64 units, and the median gave the optical axis
+_NEAR_FACING_PLANE = (
+    torch.float32, 12, 12, torch.tensor([[1029.0, 0, 0], [0, 5.0, 0], [0, 0, 1.0]], dtype=torch.float64),
+    torch.tensor([0.0078124205273828315, 0.0, -0.9999694825770951], dtype=torch.float64), 1.0,
+)  # fmt: skip
+
+
 @given(plane=planes(), pair=st.sampled_from(valid_kernel_pairs()), method=st.sampled_from(METHODS),
        input_type=st.sampled_from(INPUT_TYPES))  # fmt: skip
+@example(plane=_NEAR_FACING_PLANE, pair=("fd", 3), method="3f2n-median", input_type="disparity")
 def test_planes_give_their_normal(plane, pair, method, input_type, fuzz_tally):
     if method in CANDIDATE_METHODS:  # their own test below
         method = "tangent" if method == "sne" else "3f2n-median"
@@ -383,11 +394,18 @@ _KNOWN_BAD_PLANE = (
     torch.tensor([1.1997121204657452e-16, 1.868440923775464e-16, -1.0], dtype=torch.float64), 1.0,
 )  # fmt: skip
 
+#: found by the long profile with an 8-unit bound: a plane 1.3e-11 from constant depth along v (fy = 604)
+_ILL_CONDITIONED_PLANE = (
+    torch.float64, 12, 12, torch.tensor([[5.0, 0, 8.0], [0, 604.0, 0], [0, 0, 1.0]], dtype=torch.float64),
+    torch.tensor([0.8414709848078965, 1.3358657630198082e-11, -0.5403023058681398], dtype=torch.float64), 1.0,
+)  # fmt: skip
+
 
 @given(plane=planes(), pair=st.sampled_from(valid_kernel_pairs()), method=st.sampled_from(CANDIDATE_METHODS),
        input_type=st.sampled_from(INPUT_TYPES))  # fmt: skip
 @settings(max_examples=scaled(10))
 @example(plane=_KNOWN_BAD_PLANE, pair=("fd", 3), method="sne", input_type="depth")  # was 16.4 deg off (float64)
+@example(plane=_ILL_CONDITIONED_PLANE, pair=("fd", 3), method="sne", input_type="depth")  # 1.0e-3 deg at 8 units
 def test_planes_candidate_methods(plane, pair, method, input_type, fuzz_tally):
     _plane_case(plane, pair, method, input_type, fuzz_tally, "normals: planes, SNE / 3F2N mean")
 
@@ -412,6 +430,8 @@ def _plane_case(plane, pair, method, input_type, fuzz_tally, prop):
     angle = torch.atan2(torch.linalg.cross(got, n.expand_as(got)).norm(dim=-1), got @ n)
     err = torch.rad2deg(angle).max().item() if angle.numel() else 0.0
     tol = PLANE_TOL_DEG_F32 if dtype == torch.float32 else 1e-3
+    if method in CANDIDATE_METHODS:
+        tol = CANDIDATE_TOL_DEG
     assert err <= tol, f"plane {n.tolist()} at {dist!r}, K {k.tolist()}: off by {err:.3g} deg ({method}, {pair})"
     fuzz_tally.record(prop, "defined result")
 

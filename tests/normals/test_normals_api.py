@@ -249,3 +249,32 @@ def test_official_sne_module_refuses_other_settings_when_made():
         SNE(official=True, input_type="disparity")
     assert repr(SNE(official=True)) == "SNE(official=True, return_mask=False, camera_matrix=at call)"
     assert "method='tangent'" in repr(SNE())
+
+
+#: found by the long fuzz profile (bfloat16): a 14x15 disparity map whose values sit near 1e-30 around one 3e38, so
+#: every other pixel is the per-image floor and no pixel has a whole 9x9 window; bfloat16 bits, base64.
+_NO_WINDOW_DISPARITY = (
+    "sg2bDQwOYw1iDYB/vQ0YDrANvg0UDqcNBQ5sDRcOfQ2WDRMOmw0FDh0OAw41Da8NAw4RDh8ORA3xDQ8OtA0iDmcN3g0uDYB/ZA39"
+    "DcINpQ3MDUsN0Q0zDfINLg0NDk0NjQ1K8XENGg40DQcOtg0jDSsNmQ0ZDscNog2HDXENSnECDtENgg0CDg4OFQ4gDkQNCQ73DaIN"
+    "4g14DWwNkg0/Dd4NsA2DDWJ/lg0TDtUNBA7fDVQN0g3HDWUN6Q0QDggOeg2LDRUOFg5DDc8N7A1kDXMN2A1WDR4OEQ4tDVcNUw23"
+    "DQAA0A2YDQIOvw0GDroN4A3lDRAOVw1RDT8N0Q3mDZINyw3iDQcOlA3DDXkNiQ0SDnIN2w3XDdgNjg2wDTkNSQ3JDasNrg3eDZgN"
+    "FQ4XDsANiQ2SDe4NDw7wDQQOFQ6bDREOmw29DYANCg5uDWANkA2FDYD/hg2lDQ4ObA1zDRsOLQ34DQoOCQ7/DQoOvg0VDhQODQ7u"
+    "DRsOwA2A/7QNCw5ZDZ8Ncw1rDRYOSvFmDfwN5w1qDd4NyQ2TDb0NIQ5KcZsN"
+)
+
+
+def test_no_nan_gradient_where_no_pixel_has_a_window() -> None:
+    # The discarded pixels' normalisation had a gradient of 0 * rsqrt(norm2)^3 = NaN where norm2 was tiny.
+    import base64
+
+    raw = torch.frombuffer(bytearray(base64.b64decode(_NO_WINDOW_DISPARITY)), dtype=torch.int16)
+    disparity = raw.view(torch.bfloat16).reshape(1, 1, 14, 15)
+    for dtype in (torch.bfloat16, torch.float32):
+        d = disparity.to(dtype).clone().requires_grad_(True)
+        n, mask = estimate_normals(
+            d, torch.eye(3), method="3f2n-mean", kernel="sobel", kernel_size=9, input_type="disparity",
+            return_mask=True,
+        )  # fmt: skip
+        assert not mask.any() and torch.equal(n, torch.zeros_like(n))
+        (grad,) = torch.autograd.grad(n.float().sum(), d)
+        assert torch.isfinite(grad).all(), dtype
