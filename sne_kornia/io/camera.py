@@ -41,12 +41,10 @@ def host_values(k: Tensor) -> np.ndarray:
     return k.detach().to("cpu", torch.float64).numpy()
 
 
-def _value_problem(k: Any, zero_skew: bool) -> str | None:
-    """What is wrong with the values of ``k`` (numpy ``(3, 3)`` or tensor ``(..., 3, 3)``), or ``None``.
-
-    Written with operators numpy arrays and tensors share, so that each rule exists once.
-    """
-    if not bool(((k == k) & (abs(k) < float("inf"))).all()):
+def _value_problem(k: np.ndarray, zero_skew: bool) -> str | None:
+    """What is wrong with the values of ``k`` (numpy ``(3, 3)`` or ``(B, 3, 3)``; tensors are copied to the host
+    first, :func:`host_values`), or ``None``."""
+    if not bool(np.isfinite(k).all()):
         return "must be finite"
     if not bool(((k[..., 0, 0] > 0) & (k[..., 1, 1] > 0)).all()):
         return "needs fx, fy > 0 (K[0, 0] and K[1, 1]; a zero makes it singular)"
@@ -64,7 +62,7 @@ def check_camera_matrix(
     *,
     batch: int | None = None,
     zero_skew: bool = False,
-    values: bool = True,
+    with_values: bool = True,
 ) -> Any:
     """Validate a pinhole camera matrix (see the module docstring) and return it.
 
@@ -75,7 +73,7 @@ def check_camera_matrix(
             or ``"camera matrix from calib/um_000000.txt (P2)"``.
         batch: tensors only: the batch size the matrix must fit (``B`` must be 1 or ``batch``).
         zero_skew: also require ``K[0, 1] == 0``.
-        values: tensors only: False checks shape and dtype only (the caller checks :func:`host_values` itself).
+        with_values: tensors only: False checks shape and dtype only (the caller checks :func:`host_values` itself).
 
     Returns:
         A tensor is returned as it is (same shape, dtype and device); anything else as a ``float64`` numpy array
@@ -101,9 +99,9 @@ def check_camera_matrix(
             raise TypeError(f"{name} must be a floating point tensor, got {k.dtype}")
         if batch is not None and k.dim() == 3 and k.shape[0] not in (1, batch):
             raise ValueError(f"{name} batch size must be 1 or {batch}, got {k.shape[0]}")
-        if _is_tracing() or not values:
+        if _is_tracing() or not with_values:
             return camera_matrix
-        values_ = host_values(k)
+        values = host_values(k)
     else:
         try:
             k = np.asarray(camera_matrix, dtype=np.float64)
@@ -111,8 +109,8 @@ def check_camera_matrix(
             raise ValueError(f"{name} must be a numeric 3x3 matrix {PINHOLE_FORM}: {exc}") from exc
         if k.shape != (3, 3):
             raise ValueError(f"{name} must be 3x3, a pinhole matrix {PINHOLE_FORM}; got shape {k.shape}")
-        values_ = k
-    check_values(values_, name, zero_skew)
+        values = k
+    check_values(values, name, zero_skew)
     return camera_matrix if isinstance(camera_matrix, Tensor) else k
 
 

@@ -98,7 +98,7 @@ def check_camera_matrix(camera_matrix: object, batch: int, dtype: torch.dtype = 
             f"camera_matrix holds {camera_matrix.shape[0]} matrices but depth has batch {batch}: give one matrix, "
             f"(3, 3) or (1, 3, 3){per_map}"
         )
-    camera_matrix = check_pinhole(camera_matrix, "camera_matrix", batch=batch, zero_skew=True, values=False)
+    camera_matrix = check_pinhole(camera_matrix, "camera_matrix", batch=batch, zero_skew=True, with_values=False)
     if _is_tracing():
         return camera_matrix
     work = working_dtype(dtype)
