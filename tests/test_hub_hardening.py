@@ -144,8 +144,16 @@ def test_ctrl_c_while_writing_changes_nothing(registry_root, monkeypatch, tiny_u
     assert entry_files(registry_root, "m") == before and staged(registry_root) == []
 
 
-def test_ctrl_c_during_the_swap_waits_for_it(registry_root, monkeypatch, tiny_unet):
-    zoo.save_pretrained(tiny_unet(), "m")
+@pytest.fixture
+def ctrl_c_raises():
+    """SIGINT as a terminal user has it (KeyboardInterrupt). A process that a shell without job control starts in
+    the background (``make test &``, nohup) inherits SIGINT *ignored*, where Ctrl-C never raises anything."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def _sigint_after_moving_out(registry_root, patch):
     real_rename = os.rename
 
     def rename(src, dst):  # Ctrl-C right after the old entry was moved out, before the new one is moved in
@@ -153,10 +161,29 @@ def test_ctrl_c_during_the_swap_waits_for_it(registry_root, monkeypatch, tiny_un
         if Path(src) == registry_root / "m":
             os.kill(os.getpid(), signal.SIGINT)
 
+    patch.setattr(os, "rename", rename)
+
+
+def test_ctrl_c_during_the_swap_waits_for_it(registry_root, monkeypatch, tiny_unet, ctrl_c_raises):
+    zoo.save_pretrained(tiny_unet(), "m")
     with monkeypatch.context() as patch, pytest.raises(KeyboardInterrupt) as info:
-        patch.setattr(os, "rename", rename)
+        _sigint_after_moving_out(registry_root, patch)
         zoo.save_pretrained(tiny_unet(setup="depth"), "m", overwrite=True)
     assert isinstance(info.value, RegistryInterrupted) and "after registry entry 'm' was saved" in str(info.value)
+    assert zoo.get_card("m").setup == "depth" and zoo.verify_pretrained("m")
+    assert staged(registry_root) == []
+
+
+def test_an_ignored_sigint_during_the_swap_changes_nothing(registry_root, monkeypatch, tiny_unet):
+    # where the user's process ignores SIGINT, the held-back signal is dropped as the process would have dropped it
+    zoo.save_pretrained(tiny_unet(), "m")
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with monkeypatch.context() as patch:
+            _sigint_after_moving_out(registry_root, patch)
+            zoo.save_pretrained(tiny_unet(setup="depth"), "m", overwrite=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert zoo.get_card("m").setup == "depth" and zoo.verify_pretrained("m")
     assert staged(registry_root) == []
 
