@@ -227,3 +227,78 @@ def test_radar_plot_says_where_its_axes_start(tmp_path, monkeypatch):
     radar_plot({"rgbd": scores}, tmp_path / "a.png", title="net")
     radar_plot({"rgbd": scores}, tmp_path / "b.png", title="net", r_min=0.0)
     assert titles == ["net\n(radius from 60 % to 100 %)", "net"]
+
+
+def _keep_what_a_repository_keeps(src: Path, dst: Path) -> None:
+    """Copy a study folder as the repository's .gitignore keeps one under studies/: no checkpoints, no frames."""
+    import shutil
+
+    for path in src.rglob("*"):
+        rel = path.relative_to(src)
+        top = rel.parts[0]
+        kept = (top == "data" and rel.name == "manifest.json") or (
+            top == "cells" and len(rel.parts) >= 3 and rel.parts[2] in ("cell.json", "metrics.jsonl", "predictions")
+        )
+        if kept and path.is_file():
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, dst / rel)
+
+
+def test_a_study_kept_without_checkpoints_and_data_reports_and_continues(tmp_path, monkeypatch):
+    import subprocess
+
+    profile = tiny_profile()
+    out, kept = tmp_path / "study", tmp_path / "kept"
+    records = run_study(profile, out, tables=("main",), progress=False)
+    for r in records:  # every cell keeps its masks of the pictured frames (two per test condition)
+        masks = sorted(p.name for p in (Path(r["run_dir"]) / "predictions").glob("*.png"))
+        assert len(masks) == 4 and sum(m.startswith("test-") for m in masks) == 2, masks
+    full = write_report(profile, out, tmp_path / "a" / "comparison.md", pictures=False).read_text()
+    _keep_what_a_repository_keeps(out, kept)
+    assert not list(kept.rglob("*.pt")) and not (kept / "data" / "indist").exists()
+
+    # the kept folder reports the same tables and draws its sheets from the kept masks
+    import sne_kornia.engine.trainer as trainer
+
+    def no_training(*a, **k):
+        raise AssertionError("a kept cell was trained again")
+
+    monkeypatch.setattr(trainer, "train", no_training)
+    doc = write_report(profile, kept, tmp_path / "b" / "comparison.md")
+    text = doc.read_text()
+    table = full[full.index("## Main matrix") : full.index("## Training speed")]
+    assert table in text and "(no sheet" not in text
+    assert (doc.parent / "comparison" / "sheet_unet.png").stat().st_size > 1000
+    # ... and continues: the data are generated again (same digest), no finished cell is trained again
+    assert len(run_study(profile, kept, tables=("main",), progress=False)) == 4
+
+    # data generated again that differ from the cells' are refused, not silently scored
+    manifest = json.loads((kept / "data" / "manifest.json").read_text())
+    (kept / "data" / "manifest.json").write_text(json.dumps({**manifest, "digest": "0" * 32}))
+    import shutil
+
+    for name in ("indist", "shift"):
+        shutil.rmtree(kept / "data" / name)
+    with pytest.raises(ValueError, match="cells were trained on data with digest 0000"):
+        run_study(profile, kept, tables=("main",), progress=False)
+
+    # the repository's .gitignore keeps exactly these files of a study folder under studies/
+    repo = Path(__file__).resolve().parents[1]
+    paths = {
+        "studies/cpu/cells/c/cell.json": False,
+        "studies/cpu/cells/c/metrics.jsonl": False,
+        "studies/cpu/cells/c/predictions/test-0.png": False,
+        "studies/cpu/data/manifest.json": False,
+        "studies/cpu/cells/c/best.pt": True,
+        "studies/cpu/cells/c/last.pt": True,
+        "studies/cpu/data/indist/training/image_2/x.png": True,
+    }
+    try:
+        got = subprocess.run(
+            ["git", "check-ignore", "--no-index", *paths], cwd=repo, capture_output=True, text=True, check=False
+        )
+    except FileNotFoundError:
+        pytest.skip("git is not installed")
+    if got.returncode > 1:
+        pytest.skip(f"not a git checkout: {got.stderr.strip()}")
+    assert set(got.stdout.split()) == {p for p, ignored in paths.items() if ignored}

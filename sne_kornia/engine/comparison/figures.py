@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from .aggregate import CONDITIONS, Row
 
@@ -67,41 +66,55 @@ def _rgb_uint8(sample: dict[str, Any]) -> np.ndarray:
     return (rgb * 255 + 0.5).astype(np.uint8)
 
 
-def _predict(model: torch.nn.Module, sample: dict[str, Any]) -> np.ndarray:
-    batch = {k: v.unsqueeze(0) for k, v in sample.items() if k in ("rgb", "depth", "camera_matrix")}
-    with torch.inference_mode():
-        logits = model(batch)
-    return (logits.argmax(1)[0] == 1).numpy()
-
-
 def setup_sheet(
-    arch: str, models: dict[str, torch.nn.Module], frames: dict[str, list[dict[str, Any]]], path: Path
-) -> Path:
+    arch: str,
+    masks: dict[str, dict[str, np.ndarray]],
+    frames: dict[str, list[tuple[str, dict[str, Any]]]],
+    path: Path,
+) -> Path | None:
     """A sheet for one network: per frame (of each condition) the RGB and each setup's TP / FN / FP overlay
-    (green / red / blue)."""
+    (green / red / blue).
+
+    Args:
+        masks: setup -> frame tag -> predicted road, ``(H, W)`` bool (a setup without a frame's mask is left out
+            of that row).
+        frames: condition -> ``[(tag, sample), ...]`` (:func:`~sne_kornia.engine.comparison.cells.picture_frames`).
+
+    Returns:
+        ``path``, or None (nothing written) where no setup has a mask of any frame.
+    """
     from sne_kornia.engine.predict import overlay_errors
     from sne_kornia.viz import save_sheet
 
+    if not any(masks.values()):
+        return None
     panels = []
     for cond, samples in frames.items():
-        for i, sample in enumerate(samples):
+        for i, (tag, sample) in enumerate(samples):
             rgb = _rgb_uint8(sample)
             label = sample["label"].numpy()
             panels.append((f"{cond} frame {i + 1}", rgb))
-            for setup, model in models.items():
-                panels.append((f"{arch} {setup}", overlay_errors(rgb, _predict(model, sample), label)))
-    save_sheet(path, panels, ncols=1 + len(models), panel_width=2.6, dpi=90)
+            for setup, by_tag in masks.items():
+                if tag in by_tag:
+                    panels.append((f"{arch} {setup}", overlay_errors(rgb, by_tag[tag], label)))
+                else:
+                    panels.append((f"{arch} {setup}: not kept", np.zeros_like(rgb)))
+    save_sheet(path, panels, ncols=1 + len(masks), panel_width=2.6, dpi=90)
     return path
 
 
-def kitti_sheet(models: dict[str, torch.nn.Module], sample: dict[str, Any], path: Path) -> Path:
+def kitti_sheet(masks: dict[str, np.ndarray], sample: dict[str, Any], path: Path) -> Path:
     """Each network (its best setup, trained on generated data) on the real KITTI frame: predicted road tinted
-    green. Not scored: the frame has no label."""
+    green. Not scored: the frame has no label.
+
+    Args:
+        masks: panel title -> predicted road, ``(H, W)`` bool.
+    """
     from sne_kornia.engine.predict import overlay_prediction
     from sne_kornia.viz import save_sheet
 
     rgb = _rgb_uint8(sample)
     panels = [("KITTI um_000000 (real, unlabelled)", rgb)]
-    panels += [(name, overlay_prediction(rgb, _predict(model, sample))) for name, model in models.items()]
+    panels += [(name, overlay_prediction(rgb, mask)) for name, mask in masks.items()]
     save_sheet(path, panels, ncols=3, panel_width=3.6, dpi=90)
     return path

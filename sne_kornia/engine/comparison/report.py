@@ -16,12 +16,15 @@ from typing import Any
 from sne_kornia.metrics import METRIC_NAMES
 
 from .aggregate import CONDITIONS, Row, aggregate
-from .cells import Cell, cell_config, cell_dir, cell_key, prepare_data, study_datasets
+from .cells import Cell, cell_config, cell_dir, cell_key, cell_predictions, picture_frames, prepare_data, study_datasets
 from .figures import delta_bar_chart, kitti_sheet, radar_plots, setup_sheet
 from .profiles import Profile, get_profile
 from .study import select_cells
 
 __all__ = ["collect", "format_rows", "write_report"]
+
+#: The tag of the real KITTI frame's predictions in a cell's ``predictions/``.
+KITTI_TAG = "kitti-um_000000"
 
 _SHORT = {"accuracy": "Acc", "precision": "Pre", "recall": "Rec", "fscore": "F", "iou": "IoU"}
 _COND_TITLE = {"test": "in-distribution test (day, sunset)", "shift": "lighting-shift test (night, fog, rain)"}
@@ -34,7 +37,8 @@ def collect(profile: Profile, out: Path, cells: list[Cell]) -> tuple[list[dict[s
     for cell in cells:
         path = cell_dir(out, cell, cell_key(cell_config(profile, cell), manifest["digest"])) / "cell.json"
         if path.is_file():
-            done.append(json.loads(path.read_text()))
+            # where the cell is now (a study folder may have moved since it was trained)
+            done.append({**json.loads(path.read_text()), "run_dir": str(path.parent)})
         else:
             missing.append(cell)
     return done, missing
@@ -89,15 +93,14 @@ def _summary(rows: list[Row], cond: str) -> str:
     return text + (f" Helps: {helps}." if helps else "")
 
 
-def _best_models(profile: Profile, records: list[dict[str, Any]], rows: list[Row]):
-    """Seed-0 models of each main network: every setup, and the name of its best setup (mean test F)."""
-    from sne_kornia.engine.build import model_from_checkpoint
-
+def _seed0_predictions(profile: Profile, records: list[dict[str, Any]], rows: list[Row], samples: dict[str, Any]):
+    """Seed-0 road masks of each main network, ``{arch: {setup: {tag: mask}}}``, and each network's best setup
+    (mean test F). The masks are the cells' kept ones (predicted from ``best.pt`` where not kept yet)."""
     by_arch: dict[str, dict[str, Any]] = {}
     for rec in records:
         if rec["table"] == "main" and rec["seed"] == min(profile.seeds):
-            model, _, _ = model_from_checkpoint(Path(rec["run_dir"]) / "best.pt")
-            by_arch.setdefault(rec["arch"], {})[rec["setup"]] = model
+            masks = cell_predictions(Path(rec["run_dir"]), samples)
+            by_arch.setdefault(rec["arch"], {})[rec["setup"]] = masks
     best = {}
     for arch in by_arch:
         mine = [r for r in rows if r["table"] == "main" and r["arch"] == arch and r["setup"] in by_arch[arch]]
@@ -245,31 +248,35 @@ def _pictures(profile, out, records, rows, figs, doc, kitti_frame) -> list[str]:
         lines += ["![delta F-score](" + str(rel / "delta_fscore.png") + ")", ""]
     radar_plots(rows, figs)
     manifest = prepare_data(profile, out, progress=False)
-    sets = study_datasets(profile, manifest)
-    frames = {
-        "test": [sets["test"][i] for i in range(min(2, len(sets["test"])))],
-        "shift": [sets["shift"][i] for i in range(min(2, len(sets["shift"])))],
-    }
-    by_arch, best = _best_models(profile, records, rows)
+    frames = picture_frames(study_datasets(profile, manifest))
+    samples = {tag: sample for cond in frames.values() for tag, sample in cond}
+    kitti = _kitti_sample(Path(kitti_frame), profile.data.size) if kitti_frame else None
+    if kitti is not None:
+        samples[KITTI_TAG] = kitti
+    by_arch, best = _seed0_predictions(profile, records, rows, samples)
     lines += [
         "Per network (seed 0): test frames with TP green, FN red, FP blue for each setup, two in-distribution "
         "and two lighting-shift frames; radar plots of the mean metrics.",
         "",
     ]
-    for arch, models in by_arch.items():
-        setup_sheet(arch, models, frames, figs / f"sheet_{arch}.png")
-        lines += [f"### {arch}", "", f"![{arch} sheet]({rel / f'sheet_{arch}.png'})", ""]
+    for arch, masks in by_arch.items():
+        lines += [f"### {arch}", ""]
+        if setup_sheet(arch, masks, frames, figs / f"sheet_{arch}.png") is not None:
+            lines += [f"![{arch} sheet]({rel / f'sheet_{arch}.png'})", ""]
+        else:
+            lines += ["(no sheet: these cells kept no predictions and have no checkpoint to predict them from)", ""]
         lines += [f"![{arch} radar {c}]({rel / f'radar_{arch}_{c}.png'})" for c in CONDITIONS] + [""]
-    sample = _kitti_sample(Path(kitti_frame), profile.data.size) if kitti_frame else None
-    if sample is not None and best:
-        models = {f"{a} {s}": by_arch[a][s] for a, s in best.items()}
-        kitti_sheet(models, sample, figs / "kitti_frame.png")
+    on_kitti = {f"{a} {s}": by_arch[a][s][KITTI_TAG] for a, s in best.items() if KITTI_TAG in by_arch[a][s]}
+    if kitti is not None and on_kitti:
+        kitti_sheet(on_kitti, kitti, figs / "kitti_frame.png")
+        lost = sorted(set(best) - {name.split()[0] for name in on_kitti})
         lines += [
             "### On the real KITTI frame",
             "",
             "Each network in its best setup, trained on generated data only, on the real KITTI frame of "
             "`../shared` resized to the training size: predicted road in green. It has no label, so it is "
-            "pictured, not scored; it shows how far the generated data carries to a real road, no more.",
+            "pictured, not scored; it shows how far the generated data carries to a real road, no more."
+            + (f" Not shown (no kept prediction, no checkpoint): {', '.join(lost)}." if lost else ""),
             "",
             f"![KITTI]({rel / 'kitti_frame.png'})",
             "",
