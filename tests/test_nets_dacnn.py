@@ -272,6 +272,9 @@ def test_bad_arguments():
         DepthAwareCNN(2, aux_channels=1, aux_input="yes", **SMALL)
     with pytest.raises(ValueError, match="backbone"):
         DepthAwareCNN(2, backbone="resnet18")
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match=f"fc6_dilation must be an integer >= 1, got {bad!r}"):
+            DepthAwareCNN(2, aux_channels=1, fc6_dilation=bad, **SMALL)
     net = DepthAwareCNN(2, aux_channels=1, **SMALL)
     with pytest.raises(ValueError, match="aux is required"):
         net(torch.rand(1, 3, 16, 16))
@@ -321,3 +324,10 @@ def test_onnx_export_matches(setup, tmp_path):
     with torch.no_grad():
         ref = model(**feeds)
     torch.testing.assert_close(torch.from_numpy(got), ref, rtol=1e-3, atol=1e-3)
+
+
+def test_fc6_dilation_sets_the_reach_of_fc6():
+    net = DepthAwareCNN(2, aux_channels=1, fc6_dilation=3, **SMALL)
+    assert net.fc6.dilation == (3, 3) and net.fc6.padding == (3, 3)
+    assert DepthAwareCNN(2, aux_channels=1, **SMALL).fc6.dilation == (12, 12)  # DeepLab-LargeFOV's
+    assert net(torch.rand(1, 3, 32, 48), torch.rand(1, 1, 32, 48)).shape == (1, 2, 32, 48)

@@ -58,6 +58,9 @@ class DepthAwareCNN(nn.Module):
         width: channel multiplier of ``features`` (1.0 = VGG-16; smaller for tests).
         head_channels: width of fc6 and fc7 (1024, DeepLab-LargeFOV).
         dropout: dropout after fc6 and fc7 (0.5, DeepLab's).
+        fc6_dilation: dilation (and padding) of fc6: 12, DeepLab-LargeFOV's for 321x321 crops (a 41x41 feature
+            map); on small inputs most of its taps fall on the padding (at 64x224 the map is 8x28), so scale it
+            with the feature map.
 
     Shape:
         - x: :math:`(B, C_{in}, H, W)`; aux: :math:`(B, C_{aux}, H, W)` or None; any H, W (multiples of 8 give
@@ -87,6 +90,7 @@ class DepthAwareCNN(nn.Module):
         width: float = 1.0,
         head_channels: int = 1024,
         dropout: float = 0.5,
+        fc6_dilation: int = 12,
     ) -> None:
         super().__init__()
         self.num_classes = check_num_classes("DepthAwareCNN", num_classes)
@@ -118,7 +122,9 @@ class DepthAwareCNN(nn.Module):
             layers.append(nn.MaxPool2d(3, 2 if block < 3 else 1, 1))
         self.features = nn.Sequential(*layers)
         self.pool5a = DepthAwareAvgPool2d(3, 1, 1, alpha=alpha)
-        self.fc6 = DepthAwareConv2d(c, head_channels, 3, padding=12, dilation=12, alpha=alpha)
+        if not (isinstance(fc6_dilation, int) and not isinstance(fc6_dilation, bool) and fc6_dilation >= 1):
+            raise ValueError(f"DepthAwareCNN: fc6_dilation must be an integer >= 1, got {fc6_dilation!r}")
+        self.fc6 = DepthAwareConv2d(c, head_channels, 3, padding=fc6_dilation, dilation=fc6_dilation, alpha=alpha)
         self.fc7 = nn.Conv2d(head_channels, head_channels, 1)
         self.fc8 = nn.Conv2d(head_channels, num_classes, 1)
         self.dropout = nn.Dropout(check_dropout(dropout))
