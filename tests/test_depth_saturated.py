@@ -149,6 +149,10 @@ def test_bad_readings_are_refused(registry):
         TrainConfig(recipe="kitti", depth_saturated="far")
     with pytest.raises(ValueError, match="recipe 'synthia': its depth has no 16-bit code 65535"):
         get_recipe("synthia").datasets(registry, saturated="max")
+    with pytest.raises(ValueError, match="saturated must be None, 'invalid' or 'max', got 'far'"):
+        get_recipe("kitti").datasets(registry, saturated="far")
+    with pytest.raises(ValueError, match="saturated must be 'invalid' or 'max', got None"):
+        KittiRoad(registry, saturated=None)
     card = json.loads((registry / AUTHORS / "card.json").read_text())
     card["input"]["depth_saturated"] = 65.535
     with pytest.raises(zoo.WeightsError, match="input.depth_saturated must be 'invalid' or 'max'"):

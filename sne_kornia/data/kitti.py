@@ -67,10 +67,12 @@ SATURATED_CHOICES = ("invalid", "max")
 KITTI_SPLITS = ("training", "testing")
 
 
-def check_saturated(saturated: str) -> str:
-    """``saturated`` if it is one of :data:`SATURATED_CHOICES`, else a ``ValueError`` naming the value."""
-    if saturated not in SATURATED_CHOICES:
-        raise ValueError(f"saturated must be 'invalid' or 'max', got {saturated!r} (how the depth code 65535 reads)")
+def check_saturated(saturated: str | None, name: str = "saturated", allow_none: bool = False) -> str | None:
+    """``saturated`` if it is one of :data:`SATURATED_CHOICES` (or None where ``allow_none``), else a
+    ``ValueError`` naming the argument ``name`` and the value."""
+    if saturated not in SATURATED_CHOICES and not (allow_none and saturated is None):
+        choices = ("None, " if allow_none else "") + "'invalid' or 'max'"
+        raise ValueError(f"{name} must be {choices}, got {saturated!r} (how the depth code 65535 reads)")
     return saturated
 
 

@@ -188,10 +188,9 @@ class TrainConfig:
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0, got {self.workers!r}")
         if self.depth_saturated is not None:
-            from sne_kornia.data.kitti import SATURATED_CHOICES
+            from sne_kornia.data.kitti import check_saturated
 
-            if self.depth_saturated not in SATURATED_CHOICES:
-                raise ValueError(f"depth_saturated must be None, 'invalid' or 'max', got {self.depth_saturated!r}")
+            check_saturated(self.depth_saturated, "depth_saturated", allow_none=True)
         if self.register_as is not None:
             from zoo.hub.cards import check_name
 

@@ -123,10 +123,9 @@ class Recipe:
         return (saturated or "invalid") if self.reads_u16_depth else None
 
     def _depth_options(self, saturated: str | None) -> dict[str, str]:
-        from sne_kornia.data.kitti import SATURATED_CHOICES
+        from sne_kornia.data.kitti import check_saturated
 
-        if saturated is not None and saturated not in SATURATED_CHOICES:
-            raise ValueError(f"saturated must be None, 'invalid' or 'max', got {saturated!r}")
+        check_saturated(saturated, allow_none=True)
         if not self.reads_u16_depth:
             if saturated == "max":  # refused, not ignored: the caller asked for a reading this data cannot give
                 raise ValueError(
