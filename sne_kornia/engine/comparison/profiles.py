@@ -8,6 +8,11 @@ protocol (for a GPU). Its cells are cached by everything that changes their resu
 The ``cpu`` training settings were chosen on the validation split of generated data (AdamW, one-cycle: linear
 warm-up then cosine, peak lr 3e-3); networks run at reduced, stated widths so the study fits one sitting of a
 2-core machine.
+
+DA-CNN's head in ``cpu`` was chosen the same way (session 5, SNE-RGBD, seed 0, validation F-score only, each
+variant at width 0.25 unless said): DeepLab's dropout 0.5 and fc6 dilation 12: 88.3 %; fc6 dilation 2: 85.4 %
+(dropout 0.1: 86.7 %); dropout 0.1: 89.7 %; dropout 0: 90.2 % (chosen); dropout 0 with fc6 / fc7 of 256 channels:
+89.7 %; width 0.5 with dropout 0.1: 90.0 % at about three times the cost.
 """
 
 from __future__ import annotations
@@ -137,7 +142,8 @@ def _cpu_profile() -> Profile:
             "fusenet": (NetworkSpec(model_kwargs={"width": 0.25}), fusion),
             "rtfnet": (NetworkSpec("resnet18"), fusion),
             "mfnet": (NetworkSpec(), fusion),
-            "dacnn": (NetworkSpec(model_kwargs={"width": 0.25, "head_channels": 128}), fusion),
+            # dropout 0 (DeepLab's 0.5 after fc6 / fc7 slows 300 steps from scratch): see the module docstring
+            "dacnn": (NetworkSpec(model_kwargs={"width": 0.25, "head_channels": 128, "dropout": 0.0}), fusion),
             "roadseg": (NetworkSpec("resnet18"), fusion),
         },
         seeds=(0, 1, 2),
