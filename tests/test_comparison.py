@@ -146,8 +146,13 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
     assert "| unet | sne-depth | 2 |" in text
     # the machine time the cells took: their wall times x threads / cores, as the report says
     cells = [json.loads(p.read_text()) for p in (out / "cells").glob("*/cell.json")]
-    machine_h = sum(c["wall_s"] * c["threads"] for c in cells) / os.cpu_count() / 3600
-    assert f"about {machine_h:.2f} h of this machine" in text
+    machine_h = sum(c["wall_s"] * c["threads"] / c["cores"] for c in cells) / 3600
+    assert f"about {machine_h:.2f} h of the machine" in text
+    # ... and which machine trained them (a study may span sittings on different machines)
+    from sne_kornia.engine.comparison.cells import cpu_name
+
+    assert {c["cpu"] for c in cells} == {f"{cpu_name()}, {os.cpu_count()} CPUs"}
+    assert f"Cells trained on: {cpu_name()}, {os.cpu_count()} CPUs (4 cells);" in text
     assert "Cells not run yet" in text and "ablation roadseg resnet18 none: sne-rgbd/s0" in text
     figs = tmp_path / "doc" / "comparison"
     for name in ("delta_fscore.png", "sheet_unet.png", "radar_unet_test.png", "radar_unet_shift.png"):

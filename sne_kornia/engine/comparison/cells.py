@@ -255,6 +255,19 @@ def cell_predictions(run_dir: Path, samples: dict[str, dict[str, Any]], model=No
     return masks
 
 
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` says."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def cell_dir(out: Path, cell: Cell, key: str) -> Path:
     return out / "cells" / f"{cell.arch}-{cell.setup}-s{cell.seed}-{key}"
 
@@ -326,6 +339,9 @@ def _train_and_score(profile, cell, cfg, key, run_dir, manifest, progress) -> di
         "wall_s": wall,
         "steps": int(ckpt.get("step", 0)),
         "threads": torch.get_num_threads(),
+        # a study may span sittings on different machines: each cell says which one trained it
+        "cpu": f"{cpu_name()}, {os.cpu_count()} CPUs",
+        "cores": os.cpu_count(),
     }
     frames = picture_frames(sets)
     cell_predictions(run_dir, {tag: sample for cond in frames.values() for tag, sample in cond}, model)

@@ -9,14 +9,24 @@ from __future__ import annotations
 
 import json
 import os
-import platform
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 from sne_kornia.metrics import METRIC_NAMES
 
 from .aggregate import CONDITIONS, Row, aggregate
-from .cells import Cell, cell_config, cell_dir, cell_key, cell_predictions, picture_frames, prepare_data, study_datasets
+from .cells import (
+    Cell,
+    cell_config,
+    cell_dir,
+    cell_key,
+    cell_predictions,
+    cpu_name,
+    picture_frames,
+    prepare_data,
+    study_datasets,
+)
 from .figures import delta_bar_chart, kitti_sheet, radar_plots, setup_sheet
 from .profiles import Profile, get_profile
 from .study import select_cells
@@ -42,16 +52,6 @@ def collect(profile: Profile, out: Path, cells: list[Cell]) -> tuple[list[dict[s
         else:
             missing.append(cell)
     return done, missing
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _pm(row: Row, key: str, signed: bool = False) -> str:
@@ -161,17 +161,21 @@ def write_report(
     ablation = [r for r in rows if r["table"] == "ablation"]
     train_s = sum(r["wall_s"] for r in records)
     threads = sorted({r.get("threads") for r in records})
-    # Each cell holds `threads` cores for its wall time: on a machine kept full, the study takes about this long.
-    machine_s = sum(r["wall_s"] * (r.get("threads") or 1) for r in records) / (os.cpu_count() or 1)
+    # Each cell holds `threads` of its machine's cores for its wall time: kept full, the study takes about this.
+    machine_s = sum(r["wall_s"] * (r.get("threads") or 1) / (r.get("cores") or os.cpu_count() or 1) for r in records)
+    machines = Counter(r.get("cpu", "not recorded") for r in records)
+    here = f"{cpu_name()}, {os.cpu_count()} CPUs"
     lines = [
         f"# With and without SNE: the `{profile.name}` profile",
         "",
         f"Written by `sne-kornia compare --profile {profile.name}` from its cache ({len(records)} of "
-        f"{len(planned)} planned cells done). Machine: {_cpu_name()}, {os.cpu_count()} CPUs; each cell ran with "
-        f"{', '.join(map(str, threads))} thread(s); torch {torch.__version__}. "
+        f"{len(planned)} planned cells done) on {here}. Cells trained on: "
+        + ", ".join(f"{m} ({n} cells)" for m, n in machines.most_common())
+        + (" (timings of different machines do not compare)" if len(machines) > 1 else "")
+        + f"; each cell ran with {', '.join(map(str, threads))} thread(s); torch {torch.__version__}. "
         f"Training and scoring time summed over cells: {train_s / 3600:.2f} h, so about "
-        f"{machine_s / 3600:.2f} h of this machine with its cores kept busy (each cell's wall time x its threads "
-        f"/ {os.cpu_count()} cores)"
+        f"{machine_s / 3600:.2f} h of the machine with its cores kept busy (each cell's wall time x its threads "
+        f"/ its machine's cores)"
         + (f"; wall time of the sitting {wall_time_s / 3600:.2f} h" if wall_time_s else "")
         + ".",
         "",
