@@ -277,15 +277,24 @@ def test_a_study_kept_without_checkpoints_and_data_reports_and_continues(tmp_pat
     # ... and continues: the data are generated again (same digest), no finished cell is trained again
     assert len(run_study(profile, kept, tables=("main",), progress=False)) == 4
 
-    # data generated again that differ from the cells' are refused, not silently scored
-    manifest = json.loads((kept / "data" / "manifest.json").read_text())
-    (kept / "data" / "manifest.json").write_text(json.dumps({**manifest, "digest": "0" * 32}))
+    # data generated again that differ from the cells' (another CPU's floating point) are refused, not silently
+    # mixed in; accepted on request, with the regeneration recorded and reported
     import shutil
+
+    import sne_kornia.engine.comparison.cells as cells
 
     for name in ("indist", "shift"):
         shutil.rmtree(kept / "data" / name)
-    with pytest.raises(ValueError, match="cells were trained on data with digest 0000"):
+    monkeypatch.setattr(cells, "_digest_folder", lambda root: "f" * 16)
+    recorded = json.loads((kept / "data" / "manifest.json").read_text())["digest"]
+    with pytest.raises(ValueError, match=f"cells were trained on data with digest {recorded}.*--accept-regenerated"):
         run_study(profile, kept, tables=("main",), progress=False)
+    assert not (kept / "data" / "indist").exists()  # a later call does not take the refused data for verified
+    assert len(run_study(profile, kept, tables=("main",), progress=False, accept_regenerated_data=True)) == 4
+    manifest = json.loads((kept / "data" / "manifest.json").read_text())
+    assert manifest["digest"] == recorded and [g["digest"] for g in manifest["regenerated"]] == ["f" * 32]
+    text = write_report(profile, kept, tmp_path / "c" / "comparison.md", pictures=False).read_text()
+    assert f"the cells saw: {recorded} (4 cells; as first generated)." in text
 
     # the repository's .gitignore keeps exactly these files of a study folder under studies/
     repo = Path(__file__).resolve().parents[1]

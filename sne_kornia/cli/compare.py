@@ -32,6 +32,12 @@ def register(subparsers) -> None:
         "--kitti-frame", default=None, metavar="DIR", help="--profile: a real frame to picture the models on"
     )
     p.add_argument("--report-only", action="store_true", help="--profile: rebuild the report from the cache only")
+    p.add_argument(
+        "--accept-regenerated-data",
+        action="store_true",
+        help="--profile: continue where the data generated again differ bitwise from the recorded ones (another "
+        "CPU); the report says which cells saw which data",
+    )
     p.add_argument("--no-pictures", action="store_true", help="--profile: the report without pictures")
     p.add_argument("--note", default=None, help="--profile: a paragraph about this sitting for the report")
     p.add_argument("--recipe", default=None, help="without --profile: kitti, synthia, r2d, synthetic")
@@ -62,6 +68,7 @@ def _run_profile(args: argparse.Namespace) -> int:
             seeds=seeds,
             jobs=args.jobs,
             progress=args.progress is not False,
+            accept_regenerated_data=args.accept_regenerated_data,
         )
     doc = write_report(
         profile,
@@ -72,6 +79,7 @@ def _run_profile(args: argparse.Namespace) -> int:
         wall_time_s=None if args.report_only else time.perf_counter() - start,
         pictures=not args.no_pictures,
         note=args.note,
+        accept_regenerated_data=args.accept_regenerated_data,
     )
     print(f"report: {doc}")
     return 0

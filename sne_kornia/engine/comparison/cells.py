@@ -118,7 +118,9 @@ def _digest_folder(root: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def prepare_data(profile: Profile, out: Path, progress: bool = True) -> dict[str, Any]:
+def prepare_data(
+    profile: Profile, out: Path, progress: bool = True, accept_regenerated: bool = False
+) -> dict[str, Any]:
     """Generate the study's data under ``out/data`` unless it is there; returns its folders and digest.
 
     The digest covers every file, so data made by another version of the generator gives other cell keys (its
@@ -126,9 +128,16 @@ def prepare_data(profile: Profile, out: Path, progress: bool = True) -> dict[str
     ``manifest.json`` survives without the data (a study folder kept without its bulk), the data are generated
     again and must give the recorded digest.
 
+    Args:
+        accept_regenerated: continue on data generated again that differ from the recorded ones (NumPy and
+            OpenCV take other floating-point paths on CPUs of other instruction sets, so the last bits, and a few
+            quantised pixels, may differ): the cells keep their keys, each new cell records the digest of its
+            data (``data_digest``), ``manifest.json`` lists the regenerations, and the report says which cells
+            saw which data.
+
     Raises:
         ValueError: ``out/data`` holds data of another specification or generator version, or data generated
-            again differ from those the study's cells were trained on.
+            again differ from those the study's cells were trained on (unless ``accept_regenerated``).
     """
     from sne_kornia.synth import SYNTH_VERSION
 
@@ -153,12 +162,21 @@ def prepare_data(profile: Profile, out: Path, progress: bool = True) -> dict[str
     _generate_sets(spec, root, progress)
     digest = _digest_folder(root / "indist") + _digest_folder(root / "shift")
     if recorded is not None and recorded["digest"] != digest:
-        raise ValueError(
-            f"the data generated again in {root} have digest {digest}, but the study's cells were trained on data "
-            f"with digest {recorded['digest']} (manifest.json): this machine's generator makes other scenes "
-            "(another numpy / OpenCV build?), so its cells would be scored on other frames; study in another "
-            "output folder"
-        )
+        if not accept_regenerated:
+            for name in _SETS:  # not left where the next call would take them for verified data
+                shutil.rmtree(root / name, ignore_errors=True)
+            raise ValueError(
+                f"the data generated again in {root} have digest {digest}, but the study's cells were trained on "
+                f"data with digest {recorded['digest']} (manifest.json): this machine's NumPy / OpenCV compute "
+                "the scenes with other floating-point paths (another CPU instruction set or build), so new cells "
+                "would train and be scored on slightly other frames. Pass --accept-regenerated-data "
+                "(accept_regenerated=True) to continue anyway (the report then says which cells saw which data), "
+                "or study in another output folder"
+            )
+        regenerated = [*recorded.get("regenerated", []), {"digest": digest, "cpu": cpu_name()}]
+        manifest = {**recorded, "regenerated": regenerated}
+        manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+        return _manifest(root, manifest)
     manifest = {"spec": spec.to_dict(), "generator": SYNTH_VERSION, "digest": digest}
     manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
     return _manifest(root, manifest)
@@ -168,8 +186,10 @@ _SETS = ("indist", "shift")
 
 
 def _manifest(root: Path, recorded: dict[str, Any]) -> dict[str, Any]:
-    # the folders are where the data are now, not where they were made (a study folder may move)
-    return {**recorded, **{name: str(root / name) for name in _SETS}}
+    # The folders are where the data are now, not where they were made (a study folder may move); the data in
+    # them are the last generated (``data_digest``), the cells' keys keep the recorded ``digest``.
+    now = recorded["regenerated"][-1]["digest"] if recorded.get("regenerated") else recorded["digest"]
+    return {**recorded, "data_digest": now, **{name: str(root / name) for name in _SETS}}
 
 
 def _generate_sets(spec, root: Path, progress: bool) -> None:
@@ -342,6 +362,7 @@ def _train_and_score(profile, cell, cfg, key, run_dir, manifest, progress) -> di
         # a study may span sittings on different machines: each cell says which one trained it
         "cpu": f"{cpu_name()}, {os.cpu_count()} CPUs",
         "cores": os.cpu_count(),
+        "data_digest": manifest.get("data_digest", manifest["digest"]),
     }
     frames = picture_frames(sets)
     cell_predictions(run_dir, {tag: sample for cond in frames.values() for tag, sample in cond}, model)

@@ -54,6 +54,27 @@ def collect(profile: Profile, out: Path, cells: list[Cell]) -> tuple[list[dict[s
     return done, missing
 
 
+def _data_digests(out: Path, records: list[dict[str, Any]]) -> list[str]:
+    """A paragraph where cells saw data generated on more than one machine (digests differ), else nothing."""
+    manifest = json.loads((out / "data" / "manifest.json").read_text())
+    seen = Counter(r.get("data_digest", manifest["digest"]) for r in records)
+    if not manifest.get("regenerated") and set(seen) <= {manifest["digest"]}:
+        return []
+    where = {g["digest"]: g.get("cpu", "another machine") for g in manifest.get("regenerated", [])}
+    parts = [
+        f"{d} ({n} cells; "
+        + ("as first generated" if d == manifest["digest"] else f"generated again on {where.get(d, 'unknown')}")
+        + ")"
+        for d, n in seen.most_common()
+    ]
+    return [
+        "**Data digests**: the data were generated again on another machine and differ bitwise from the first "
+        "(NumPy / OpenCV take other floating-point paths on other CPUs: frames equal up to the last bits and a "
+        "few quantised pixels); the cells saw: " + "; ".join(parts) + ".",
+        "",
+    ]
+
+
 def _pm(row: Row, key: str, signed: bool = False) -> str:
     mean, std = 100 * row[f"{key}_mean"], 100 * row[f"{key}_std"]
     return f"{mean:+.1f} ± {std:.1f}" if signed else f"{mean:.1f} ± {std:.1f}"
@@ -136,6 +157,7 @@ def write_report(
     wall_time_s: float | None = None,
     pictures: bool = True,
     note: str | None = None,
+    accept_regenerated_data: bool = False,
 ) -> Path:
     """Write the study's Markdown report (default ``OUT/comparison.md``) and its pictures beside it.
 
@@ -147,6 +169,7 @@ def write_report(
             ``../shared``) to show the models on; skipped when absent.
         wall_time_s: the sitting's wall time, if known (the cells' own times are summed in any case).
         note: a paragraph about this sitting (e.g. what else ran on the machine), printed under the header.
+        accept_regenerated_data: draw the pictures on data generated again that differ from the recorded ones.
     """
     import torch
 
@@ -186,6 +209,7 @@ def write_report(
         f"{profile.data.shift_frames} frames of {', '.join(profile.data.shift_conditions)} (seed "
         f"{profile.data.seed + 1}) as the lighting-shift test, never trained or validated on.",
         "",
+        *_data_digests(out, records),
         *([f"**This sitting**: {note}", ""] if note else []),
         f"**Budget**: {profile.budget_note}; "
         + ", ".join(f"{k}={v}" for k, v in profile.train.items())
@@ -238,20 +262,20 @@ def write_report(
         lines += [f"| {k} | {sum(v) / len(v):.1f} |" for k, v in speed.items()]
         lines.append("")
     if pictures and main:
-        lines += _pictures(profile, out, records, rows, figs, doc, kitti_frame)
+        lines += _pictures(profile, out, records, rows, figs, doc, kitti_frame, accept_regenerated_data)
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(lines) + "\n")
     return doc
 
 
-def _pictures(profile, out, records, rows, figs, doc, kitti_frame) -> list[str]:
+def _pictures(profile, out, records, rows, figs, doc, kitti_frame, accept_regenerated) -> list[str]:
     rel = figs.relative_to(doc.parent) if figs.is_relative_to(doc.parent) else figs
     lines = ["## Pictures", ""]
     if any("test_delta_fscore_mean" in r for r in rows):
         delta_bar_chart(rows, figs / "delta_fscore.png", f"{profile.name} profile: Δ F-score with SNE, mean ± std")
         lines += ["![delta F-score](" + str(rel / "delta_fscore.png") + ")", ""]
     radar_plots(rows, figs)
-    manifest = prepare_data(profile, out, progress=False)
+    manifest = prepare_data(profile, out, progress=False, accept_regenerated=accept_regenerated)
     frames = picture_frames(study_datasets(profile, manifest))
     samples = {tag: sample for cond in frames.values() for tag, sample in cond}
     kitti = _kitti_sample(Path(kitti_frame), profile.data.size) if kitti_frame else None

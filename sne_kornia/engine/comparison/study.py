@@ -70,6 +70,7 @@ def run_study(
     seeds: Sequence[int] | None = None,
     jobs: int = 1,
     progress: bool = True,
+    accept_regenerated_data: bool = False,
 ) -> list[dict[str, Any]]:
     """Train every selected cell that is not done yet; returns the records of the cells that are done.
 
@@ -79,13 +80,15 @@ def run_study(
         jobs: cells trained at once, each in its own process with ``cpu_count // jobs`` threads (small networks
             use two cores better as two one-thread runs than as one two-thread run). ``jobs=1`` runs in this
             process. A failing cell stops the study with its error; finished cells stay cached.
+        accept_regenerated_data: continue where data generated again differ from the recorded ones (see
+            :func:`~sne_kornia.engine.comparison.cells.prepare_data`).
     """
     profile = get_profile(profile) if isinstance(profile, str) else profile
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
-    manifest = prepare_data(profile, out, progress=progress)
+    manifest = prepare_data(profile, out, progress=progress, accept_regenerated=accept_regenerated_data)
     cells = select_cells(profile, tables, archs, seeds)
     records: list[dict[str, Any]] = []
     # a bar on a terminal only: a log file gets no escape codes (the cells print a plain line per epoch)
