@@ -6,8 +6,8 @@ protocol (for a GPU). Its cells are cached by everything that changes their resu
 :func:`~sne_kornia.engine.comparison.cells.cell_key`), so changing a profile trains the changed cells only.
 
 The ``cpu`` training settings were chosen on the validation split of generated data (AdamW, one-cycle: linear
-warm-up then cosine, peak lr 3e-3); networks run at reduced, stated widths so the study fits one sitting of a
-2-core machine.
+warm-up then cosine, peak lr 3e-3); networks run at reduced, stated widths to keep the study near 4 hours of a
+2-core machine (run across sittings: see ``studies/cpu``).
 
 DA-CNN's head in ``cpu`` was chosen the same way (session 5, SNE-RGBD, seed 0, validation F-score only, each
 variant at width 0.25 unless said): DeepLab's dropout 0.5 and fc6 dilation 12: 88.3 %; fc6 dilation 2: 85.4 %
@@ -117,7 +117,7 @@ def _cpu_profile() -> Profile:
     single, fusion = SINGLE_MODAL, FUSION
     return Profile(
         name="cpu",
-        description="a 2-core CPU in one sitting: 64x224 frames, reduced widths, 300 AdamW steps per cell",
+        description="a 2-core CPU: 64x224 frames, reduced widths, 300 AdamW steps per cell",
         data=DataSpec(size=(64, 224), frames=200, shift_frames=40),
         train={
             "optimizer": "adamw",
