@@ -152,9 +152,11 @@ def _cpu_profile() -> Profile:
         ablation=_ablation((18,), ("none", "dense"), ("rgbd-c", "sne-rgbd-c", "rgbd", "sne-rgbd"))
         + _ablation((18,), ("sparse",), ("sne-rgbd",))
         + _ablation((34,), ("dense",), ("sne-rgbd",)),
-        ablation_train={"max_steps": 150},
+        # 100 steps (10 of warm-up, the main cells' share), cut from 150 before any ablation cell ran: at the
+        # rates its cells ran at quietly, the main matrix alone projects to about 4 hours of a 2-core AMD EPYC
+        ablation_train={"max_steps": 100, "warmup_steps": 10},
         ablation_seeds=(0,),
-        budget_note="300 optimiser steps of batch 8 per main cell (2,400 images), 150 per ablation cell; "
+        budget_note="300 optimiser steps of batch 8 per main cell (2,400 images), 100 per ablation cell; "
         "validation after each epoch",
     )
 
