@@ -148,6 +148,8 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
     cells = [json.loads(p.read_text()) for p in (out / "cells").glob("*/cell.json")]
     machine_h = sum(c["wall_s"] * c["threads"] / c["cores"] for c in cells) / 3600
     assert f"about {machine_h:.2f} h of the machine" in text
+    # the whole plan projected from the done cells (the ablation kind has none: said, not guessed)
+    assert "The whole plan (5 cells)" in text and "1 planned cell has no done cell of its kind yet" in text
     # ... and which machine trained them (a study may span sittings on different machines)
     from sne_kornia.engine.comparison.cells import cpu_name
 
@@ -316,3 +318,31 @@ def test_a_study_kept_without_checkpoints_and_data_reports_and_continues(tmp_pat
     if got.returncode > 1:
         pytest.skip(f"not a git checkout: {got.stderr.strip()}")
     assert set(got.stdout.split()) == {p for p, ignored in paths.items() if ignored}
+
+
+def test_the_plan_is_projected_from_the_quietest_done_cell_of_each_kind():
+    from sne_kornia.engine.comparison.cells import Cell
+    from sne_kornia.engine.comparison.report import machine_seconds, project_plan
+
+    def rec(setup, seed, wall, cpu="amd", threads=1, cores=2, table="main", variant=""):
+        return dict(table=table, arch="net", variant=variant, setup=setup, seed=seed, wall_s=wall, threads=threads,
+                    cores=cores, cpu=cpu)  # fmt: skip
+
+    assert machine_seconds(rec("depth", 0, 100.0, threads=2, cores=4)) == 50.0
+    # resumed after a kill: the wall time covers the last sitting only, the epochs' times all of them
+    assert machine_seconds({**rec("depth", 0, 30.0), "train_time_s": 90.0}) == 45.0
+    planned = [Cell("main", "net", s, seed) for seed in (0, 1, 2) for s in ("depth", "sne-depth")]
+    planned.append(Cell("ablation", "net", "depth", 0, variant="r18 none"))
+    records = [
+        rec("depth", 0, 400.0),  # ran beside other work: slower than seed 1
+        rec("depth", 1, 200.0),
+        rec("sne-depth", 0, 300.0),
+        rec("sne-depth", 1, 10.0, cpu="another machine"),  # a faster machine's cell does not count here
+    ]
+    seconds, unknown = project_plan(planned, records, cpu="amd")
+    # every depth cell at seed 1's 100 s of the machine, every sne-depth cell at 150 s; the ablation kind has none
+    assert seconds == pytest.approx(3 * 100.0 + 3 * 150.0)
+    assert unknown == [planned[-1]]
+    # no cell of this machine done: the other machines' cells project the plan
+    seconds, _ = project_plan(planned, records, cpu="a third machine")
+    assert seconds == pytest.approx(3 * 100.0 + 3 * 5.0)

@@ -31,7 +31,7 @@ from .figures import delta_bar_chart, kitti_sheet, radar_plots, setup_sheet
 from .profiles import Profile, get_profile
 from .study import select_cells
 
-__all__ = ["collect", "format_rows", "write_report"]
+__all__ = ["collect", "format_rows", "machine_seconds", "project_plan", "write_report"]
 
 #: The tag of the real KITTI frame's predictions in a cell's ``predictions/``.
 KITTI_TAG = "kitti-um_000000"
@@ -52,6 +52,45 @@ def collect(profile: Profile, out: Path, cells: list[Cell]) -> tuple[list[dict[s
         else:
             missing.append(cell)
     return done, missing
+
+
+def machine_seconds(record: dict[str, Any]) -> float:
+    """What a cell took of its machine: its wall time x its threads / its machine's cores (seconds).
+
+    A cell resumed after a kill records the wall time of its last sitting only; the epochs' own times (in
+    ``train_time_s``) cover every sitting, so the larger of the two counts.
+    """
+    wall = max(record["wall_s"], record.get("train_time_s") or 0.0)
+    return wall * (record.get("threads") or 1) / (record.get("cores") or os.cpu_count() or 1)
+
+
+def project_plan(
+    planned: list[Cell], records: list[dict[str, Any]], cpu: str | None = None
+) -> tuple[float, list[Cell]]:
+    """The machine time of the whole plan, each cell at the quietest done cell of its kind.
+
+    A cell's kind is its table, network, variant and setup (seeds cost the same). Load beside a cell only slows
+    it, so the fastest done cell of a kind is the closest to its undisturbed time. Where cells of this machine
+    (``cpu``, as records name it) are done, only they count: machines do not compare.
+
+    Returns:
+        ``(seconds, cells)``: the projected seconds of every planned cell whose kind has a done cell, and the
+        planned cells with none (not in the seconds).
+    """
+    if cpu is not None and any(r.get("cpu") == cpu for r in records):
+        records = [r for r in records if r.get("cpu") == cpu]
+    quietest: dict[tuple, float] = {}
+    for r in records:
+        kind = (r["table"], r["arch"], r.get("variant", ""), r["setup"])
+        quietest[kind] = min(quietest.get(kind, float("inf")), machine_seconds(r))
+    total, unknown = 0.0, []
+    for c in planned:
+        kind = (c.table, c.arch, c.variant, c.setup)
+        if kind in quietest:
+            total += quietest[kind]
+        else:
+            unknown.append(c)
+    return total, unknown
 
 
 def _data_digests(out: Path, records: list[dict[str, Any]]) -> list[str]:
@@ -182,12 +221,13 @@ def write_report(
     rows = aggregate(records)
     main = [r for r in rows if r["table"] == "main"]
     ablation = [r for r in rows if r["table"] == "ablation"]
-    train_s = sum(r["wall_s"] for r in records)
+    train_s = sum(max(r["wall_s"], r.get("train_time_s") or 0.0) for r in records)
     threads = sorted({r.get("threads") for r in records})
     # Each cell holds `threads` of its machine's cores for its wall time: kept full, the study takes about this.
-    machine_s = sum(r["wall_s"] * (r.get("threads") or 1) / (r.get("cores") or os.cpu_count() or 1) for r in records)
+    machine_s = sum(machine_seconds(r) for r in records)
     machines = Counter(r.get("cpu", "not recorded") for r in records)
     here = f"{cpu_name()}, {os.cpu_count()} CPUs"
+    plan_s, unprojected = project_plan(planned, records, here)
     lines = [
         f"# With and without SNE: the `{profile.name}` profile",
         "",
@@ -200,7 +240,26 @@ def write_report(
         f"{machine_s / 3600:.2f} h of the machine with its cores kept busy (each cell's wall time x its threads "
         f"/ its machine's cores)"
         + (f"; wall time of the sitting {wall_time_s / 3600:.2f} h" if wall_time_s else "")
-        + ".",
+        + ". "
+        + (
+            f"The whole plan ({len(planned)} cells), each cell at the quietest done cell of its network, variant "
+            f"and setup{' on this machine' if any(r.get('cpu') == here for r in records) else ''}: about "
+            f"{plan_s / 3600:.2f} h of the machine"
+            + (
+                f" for the {len(planned) - len(unprojected)} cells of kinds done so far ({len(unprojected)} "
+                + (
+                    "planned cell has no done cell of its kind"
+                    if len(unprojected) == 1
+                    else "planned cells have no done cell of their kind"
+                )
+                + " yet)"
+                if unprojected
+                else ""
+            )
+            + "."
+            if records
+            else ""
+        ),
         "",
         f"**Data**: generated road scenes at {profile.data.size[0]}x{profile.data.size[1]} (`sne_kornia.synth`, "
         f"seed {profile.data.seed}): {profile.data.frames} frames of {', '.join(profile.data.train_conditions)} "
