@@ -346,3 +346,21 @@ def test_the_plan_is_projected_from_the_quietest_done_cell_of_each_kind():
     # no cell of this machine done: the other machines' cells project the plan
     seconds, _ = project_plan(planned, records, cpu="a third machine")
     assert seconds == pytest.approx(3 * 100.0 + 3 * 5.0)
+
+
+def test_a_network_can_train_with_its_own_budget_shared_by_its_pairs():
+    base = tiny_profile()
+    spec, setups = base.networks["unet"]
+    longer = NetworkSpec(model_kwargs=spec.model_kwargs, train={"max_steps": 6, "warmup_steps": 2})
+    profile = Profile(**{**base.__dict__, "networks": {"unet": (longer, setups), "segnet": (NetworkSpec(), setups)}})
+    cells = plan_cells(profile)
+    cfgs = {(c.table, c.arch, c.setup, c.seed): cell_config(profile, c) for c in cells}
+    # both setups of the pair get the network's budget; the other network and the ablation keep theirs
+    assert {cfgs["main", "unet", s, 0].max_steps for s in setups} == {6}
+    assert cfgs["main", "unet", "depth", 0].warmup_steps == 2 and cfgs["main", "unet", "depth", 0].lr == 3e-3
+    assert cfgs["main", "segnet", "depth", 0].max_steps == 3
+    assert cfgs["ablation", "roadseg", "sne-rgbd", 0].max_steps == 3
+    assert "trained with max_steps=6, warmup_steps=2" in longer.describe()
+    # the budget is part of the cell's result, hence of its key
+    plain = next(c for c in plan_cells(base) if c.arch == "unet" and c.setup == "depth" and c.seed == 0)
+    assert cell_key(cell_config(profile, plain), "d") != cell_key(cell_config(base, plain), "d")

@@ -96,9 +96,17 @@ def cell_config(profile: Profile, cell: Cell):
         size=profile.data.size,
         seed=cell.seed,
         init_shared_from=COUNTERPART.get(cell.setup),
-        **{**profile.train, **(profile.ablation_train if cell.table == "ablation" else {})},
+        **{**profile.train, **_table_train(profile, cell)},
     )
     return cfg.resolve()
+
+
+def _table_train(profile: Profile, cell: Cell) -> dict[str, Any]:
+    """The training fields of a cell that differ from the profile's: the ablation's, or its network's own."""
+    if cell.table == "ablation":
+        return profile.ablation_train
+    spec = profile.networks.get(cell.arch)
+    return spec[0].train if spec else {}
 
 
 def cell_key(cfg, data_digest: str) -> str:

@@ -12,7 +12,10 @@ warm-up then cosine, peak lr 3e-3); networks run at reduced, stated widths to ke
 DA-CNN's head in ``cpu`` was chosen the same way (session 5, SNE-RGBD, seed 0, validation F-score only, each
 variant at width 0.25 unless said): DeepLab's dropout 0.5 and fc6 dilation 12: 88.3 %; fc6 dilation 2: 85.4 %
 (dropout 0.1: 86.7 %); dropout 0.1: 89.7 %; dropout 0: 90.2 % (chosen); dropout 0 with fc6 / fc7 of 256 channels:
-89.7 %; width 0.5 with dropout 0.1: 90.0 % at about three times the cost.
+89.7 %; width 0.5 with dropout 0.1: 90.0 % at about three times the cost. With that head its best epoch was
+still the last but one of 20 (the cosine schedule ends the learning, not the network), so session 6 tried a
+longer budget, again on validation only: 600 steps (60 of warm-up) gave 92.5 % (best epoch 27 of 40), chosen;
+about 290 s more of one core per DA-CNN cell.
 """
 
 from __future__ import annotations
@@ -67,15 +70,26 @@ class DataSpec:
 
 @dataclass(frozen=True)
 class NetworkSpec:
-    """How a network is built in a study: backbone and options (reduced widths where stated)."""
+    """How a network is built and trained in a study.
+
+    Args:
+        backbone: the zoo's backbone name, or None for the network's own.
+        model_kwargs: network options (reduced widths where stated).
+        train: :class:`~sne_kornia.engine.TrainConfig` fields this network trains with instead of the profile's
+            (a longer budget for a network that learns slowly); both setups of a with/without pair share them.
+    """
 
     backbone: str | None = None
     model_kwargs: dict[str, Any] = field(default_factory=dict)
+    train: dict[str, Any] = field(default_factory=dict)
 
     def describe(self) -> str:
         parts = [self.backbone] if self.backbone else []
         parts += [f"{k}={v}" for k, v in self.model_kwargs.items()]
-        return ", ".join(parts) or "default widths"
+        text = ", ".join(parts) or "default widths"
+        if self.train:
+            text += "; trained with " + ", ".join(f"{k}={v}" for k, v in self.train.items())
+        return text
 
 
 @dataclass(frozen=True)
@@ -142,8 +156,15 @@ def _cpu_profile() -> Profile:
             "fusenet": (NetworkSpec(model_kwargs={"width": 0.25}), fusion),
             "rtfnet": (NetworkSpec("resnet18"), fusion),
             "mfnet": (NetworkSpec(), fusion),
-            # dropout 0 (DeepLab's 0.5 after fc6 / fc7 slows 300 steps from scratch): see the module docstring
-            "dacnn": (NetworkSpec(model_kwargs={"width": 0.25, "head_channels": 128, "dropout": 0.0}), fusion),
+            # dropout 0 (DeepLab's 0.5 after fc6 / fc7 slows 300 steps from scratch) and 600 steps: see the
+            # module docstring
+            "dacnn": (
+                NetworkSpec(
+                    model_kwargs={"width": 0.25, "head_channels": 128, "dropout": 0.0},
+                    train={"max_steps": 600, "warmup_steps": 60},
+                ),
+                fusion,
+            ),
             "roadseg": (NetworkSpec("resnet18"), fusion),
         },
         seeds=(0, 1, 2),
@@ -156,7 +177,7 @@ def _cpu_profile() -> Profile:
         # rates its cells ran at quietly, the main matrix alone projects to about 4 hours of a 2-core AMD EPYC
         ablation_train={"max_steps": 100, "warmup_steps": 10},
         ablation_seeds=(0,),
-        budget_note="300 optimiser steps of batch 8 per main cell (2,400 images), 100 per ablation cell; "
+        budget_note="300 optimiser steps of batch 8 per main cell (2,400 images; DA-CNN 600), 100 per ablation cell; "
         "validation after each epoch",
     )
 
