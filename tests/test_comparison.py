@@ -150,6 +150,10 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
     assert f"about {machine_h:.2f} h of the machine" in text
     # the whole plan projected from the done cells (the ablation kind has none: said, not guessed)
     assert "The whole plan (5 cells)" in text and "1 planned cell has no done cell of its kind yet" in text
+    # ... and per network in the speed table: 4 planned unet cells, each at the quietest done cell of its setup
+    unet_h = sum(min(c["wall_s"] * c["threads"] / c["cores"] for c in cells if c["setup"] == s) * 2
+                 for s in ("depth", "sne-depth")) / 3600  # fmt: skip
+    assert f"| 4 | {unet_h:.2f} |" in text
     # ... and which machine trained them (a study may span sittings on different machines)
     from sne_kornia.engine.comparison.cells import cpu_name
 

@@ -31,7 +31,7 @@ from .figures import delta_bar_chart, kitti_sheet, radar_plots, setup_sheet
 from .profiles import Profile, get_profile
 from .study import select_cells
 
-__all__ = ["collect", "format_rows", "machine_seconds", "project_plan", "write_report"]
+__all__ = ["collect", "format_rows", "machine_seconds", "project_cells", "project_plan", "write_report"]
 
 #: The tag of the real KITTI frame's predictions in a cell's ``predictions/``.
 KITTI_TAG = "kitti-um_000000"
@@ -64,6 +64,20 @@ def machine_seconds(record: dict[str, Any]) -> float:
     return wall * (record.get("threads") or 1) / (record.get("cores") or os.cpu_count() or 1)
 
 
+def project_cells(
+    planned: list[Cell], records: list[dict[str, Any]], cpu: str | None = None
+) -> list[tuple[Cell, float | None]]:
+    """Each planned cell with its projected machine seconds (None: no done cell of its kind), as
+    :func:`project_plan` counts them."""
+    if cpu is not None and any(r.get("cpu") == cpu for r in records):
+        records = [r for r in records if r.get("cpu") == cpu]
+    quietest: dict[tuple, float] = {}
+    for r in records:
+        kind = (r["table"], r["arch"], r.get("variant", ""), r["setup"])
+        quietest[kind] = min(quietest.get(kind, float("inf")), machine_seconds(r))
+    return [(c, quietest.get((c.table, c.arch, c.variant, c.setup))) for c in planned]
+
+
 def project_plan(
     planned: list[Cell], records: list[dict[str, Any]], cpu: str | None = None
 ) -> tuple[float, list[Cell]]:
@@ -77,20 +91,8 @@ def project_plan(
         ``(seconds, cells)``: the projected seconds of every planned cell whose kind has a done cell, and the
         planned cells with none (not in the seconds).
     """
-    if cpu is not None and any(r.get("cpu") == cpu for r in records):
-        records = [r for r in records if r.get("cpu") == cpu]
-    quietest: dict[tuple, float] = {}
-    for r in records:
-        kind = (r["table"], r["arch"], r.get("variant", ""), r["setup"])
-        quietest[kind] = min(quietest.get(kind, float("inf")), machine_seconds(r))
-    total, unknown = 0.0, []
-    for c in planned:
-        kind = (c.table, c.arch, c.variant, c.setup)
-        if kind in quietest:
-            total += quietest[kind]
-        else:
-            unknown.append(c)
-    return total, unknown
+    cells = project_cells(planned, records, cpu)
+    return sum(s for _, s in cells if s is not None), [c for c, s in cells if s is None]
 
 
 def _data_digests(out: Path, records: list[dict[str, Any]]) -> list[str]:
@@ -317,9 +319,26 @@ def write_report(
             "optimiser; validation excluded), with the cell's threads:",
             "",
         ]
-        lines += ["| Network | images/s |", "|---|---:|"]
-        lines += [f"| {k} | {sum(v) / len(v):.1f} |" for k, v in speed.items()]
-        lines.append("")
+        plan: dict[str, list[float | None]] = {}
+        for c, sec in project_cells(planned, records, here):
+            plan.setdefault(c.label, []).append(sec)
+        lines += [
+            "| Network | images/s | planned cells | projected machine time (h) |",
+            "|---|---:|---:|---:|",
+        ]
+        for k, v in speed.items():
+            secs = plan.get(k, [])
+            known = [x for x in secs if x is not None]
+            projected = f"{sum(known) / 3600:.2f}" + (
+                f" ({len(secs) - len(known)} unknown)" if len(known) < len(secs) else ""
+            )
+            lines.append(f"| {k} | {sum(v) / len(v):.1f} | {len(secs)} | {projected} |")
+        lines += [
+            "",
+            "Projected machine time: every planned cell of the network at the quietest done cell of its setup "
+            "(wall time x threads / cores), as in the header.",
+            "",
+        ]
     if pictures and main:
         lines += _pictures(profile, out, records, rows, figs, doc, kitti_frame, accept_regenerated_data)
     doc.parent.mkdir(parents=True, exist_ok=True)
