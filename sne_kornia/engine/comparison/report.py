@@ -60,8 +60,11 @@ def machine_seconds(record: dict[str, Any]) -> float:
     A cell resumed after a kill records the wall time of its last sitting only; the epochs' own times (in
     ``train_time_s``) cover every sitting, so the larger of the two counts.
     """
-    wall = max(record["wall_s"], record.get("train_time_s") or 0.0)
-    return wall * (record.get("threads") or 1) / (record.get("cores") or os.cpu_count() or 1)
+    return _cell_seconds(record) * (record.get("threads") or 1) / (record.get("cores") or os.cpu_count() or 1)
+
+
+def _cell_seconds(record: dict[str, Any]) -> float:
+    return max(record["wall_s"], record.get("train_time_s") or 0.0)
 
 
 def project_cells(
@@ -93,6 +96,24 @@ def project_plan(
     """
     cells = project_cells(planned, records, cpu)
     return sum(s for _, s in cells if s is not None), [c for c, s in cells if s is None]
+
+
+def _plan_sentence(projected: list[tuple[Cell, float | None]], this_machine: bool) -> str:
+    """The report header's sentence on the whole plan's projected machine time."""
+    known = [sec for _, sec in projected if sec is not None]
+    unknown = len(projected) - len(known)
+    text = (
+        f"The whole plan ({len(projected)} cells), each cell at the quietest done cell of its network, variant and "
+        f"setup{' on this machine' if this_machine else ''}: about {sum(known) / 3600:.2f} h of the machine"
+    )
+    if unknown:
+        has = (
+            "planned cell has no done cell of its kind"
+            if unknown == 1
+            else "planned cells have no done cell of their kind"
+        )
+        text += f" for the {len(known)} cells of kinds done so far ({unknown} {has} yet)"
+    return text + "."
 
 
 def _data_digests(out: Path, records: list[dict[str, Any]]) -> list[str]:
@@ -223,13 +244,13 @@ def write_report(
     rows = aggregate(records)
     main = [r for r in rows if r["table"] == "main"]
     ablation = [r for r in rows if r["table"] == "ablation"]
-    train_s = sum(max(r["wall_s"], r.get("train_time_s") or 0.0) for r in records)
+    train_s = sum(_cell_seconds(r) for r in records)
     threads = sorted({r.get("threads") for r in records})
     # Each cell holds `threads` of its machine's cores for its wall time: kept full, the study takes about this.
     machine_s = sum(machine_seconds(r) for r in records)
     machines = Counter(r.get("cpu", "not recorded") for r in records)
     here = f"{cpu_name()}, {os.cpu_count()} CPUs"
-    plan_s, unprojected = project_plan(planned, records, here)
+    projected = project_cells(planned, records, here)
     lines = [
         f"# With and without SNE: the `{profile.name}` profile",
         "",
@@ -243,25 +264,7 @@ def write_report(
         f"/ its machine's cores)"
         + (f"; wall time of the sitting {wall_time_s / 3600:.2f} h" if wall_time_s else "")
         + ". "
-        + (
-            f"The whole plan ({len(planned)} cells), each cell at the quietest done cell of its network, variant "
-            f"and setup{' on this machine' if any(r.get('cpu') == here for r in records) else ''}: about "
-            f"{plan_s / 3600:.2f} h of the machine"
-            + (
-                f" for the {len(planned) - len(unprojected)} cells of kinds done so far ({len(unprojected)} "
-                + (
-                    "planned cell has no done cell of its kind"
-                    if len(unprojected) == 1
-                    else "planned cells have no done cell of their kind"
-                )
-                + " yet)"
-                if unprojected
-                else ""
-            )
-            + "."
-            if records
-            else ""
-        ),
+        + (_plan_sentence(projected, any(r.get("cpu") == here for r in records)) if records else ""),
         "",
         f"**Data**: generated road scenes at {profile.data.size[0]}x{profile.data.size[1]} (`sne_kornia.synth`, "
         f"seed {profile.data.seed}): {profile.data.frames} frames of {', '.join(profile.data.train_conditions)} "
@@ -320,7 +323,7 @@ def write_report(
             "",
         ]
         plan: dict[str, list[float | None]] = {}
-        for c, sec in project_cells(planned, records, here):
+        for c, sec in projected:
             plan.setdefault(c.label, []).append(sec)
         lines += [
             "| Network | images/s | planned cells | projected machine time (h) |",
