@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -110,11 +111,21 @@ def test_aggregate_pairs_deltas_by_seed():
 
 
 @pytest.mark.slow
-def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
+def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch, capsys):
     profile = tiny_profile()
     out = tmp_path / "study"
     records = run_study(profile, out, tables=("main",), progress=False)
     assert len(records) == 4
+    # before training, what the sitting will do; as each cell finishes, its scores (a log file shows both)
+    said = capsys.readouterr().err
+    assert "compare --profile tiny: 4 cells, 0 done, 4 to train; 4 with no done cell of their kind yet." in said
+    for k in range(1, 5):
+        assert f"cell {k}/4 trained: unet/" in said
+    r = records[0]
+    assert (
+        f"unet/{r['setup']} seed {r['seed']}: test F {100 * r['test']['fscore']:.1f} %, shift F "
+        f"{100 * r['shift']['fscore']:.1f} %, best epoch {r['best_epoch']}, "
+    ) in said
     for r in records:
         assert set(r["test"]) >= set(METRIC_NAMES) and set(r["shift"]) >= set(METRIC_NAMES)
         assert r["steps"] == 3 and r["key"] in r["run_dir"]
@@ -134,6 +145,17 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch):
     monkeypatch.setattr(trainer, "train", no_training)
     again = run_study(profile, out, tables=("main",), progress=False)
     assert sorted(r["key"] for r in again) == sorted(r["key"] for r in records)
+    said = capsys.readouterr().err
+    assert "4 cells, 4 done, 0 to train." in said and "trained:" not in said
+    # a third seed planned: its two cells are projected at the pace of the done cells of their setups
+    from sne_kornia.engine.comparison.budget import machine_seconds
+    from sne_kornia.engine.comparison.study import plan_line, select_cells
+
+    three = dataclasses.replace(profile, seeds=(0, 1, 2))
+    text, todo = plan_line(three, out, select_cells(three, ("main",)))
+    quiet = sum(min(machine_seconds(r) for r in records if r["setup"] == s) for s in ("depth", "sne-depth"))
+    assert f"6 cells, 4 done, 2 to train; about {quiet / 60:.1f} min of this machine's cores for 2 of them" in text
+    assert [c.seed for c in todo] == [2, 2]
     # anything that changes the result changes the key: this cell is not reused
     changed = tiny_profile(lr=1e-3)
     with pytest.raises(AssertionError, match="trained again"):
@@ -325,8 +347,8 @@ def test_a_study_kept_without_checkpoints_and_data_reports_and_continues(tmp_pat
 
 
 def test_the_plan_is_projected_from_the_quietest_done_cell_of_each_kind():
+    from sne_kornia.engine.comparison.budget import machine_seconds, project_plan
     from sne_kornia.engine.comparison.cells import Cell
-    from sne_kornia.engine.comparison.report import machine_seconds, project_plan
 
     def rec(setup, seed, wall, cpu="amd", threads=1, cores=2, table="main", variant=""):
         return dict(table=table, arch="net", variant=variant, setup=setup, seed=seed, wall_s=wall, threads=threads,

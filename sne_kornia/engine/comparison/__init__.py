@@ -4,7 +4,8 @@
 
 Modules: :mod:`.profiles` (what a study fixes in advance), :mod:`.cells` (data, cell configuration, cache key,
 one run), :mod:`.study` (all cells, in parallel processes), :mod:`.aggregate` (mean +- std, paired deltas),
-:mod:`.figures` and :mod:`.report` (``comparison.md``).
+:mod:`.budget` (what cells cost of the machine, and the plan projected from them), :mod:`.figures` and
+:mod:`.report` (``comparison.md``).
 """
 
 from .aggregate import aggregate, mean_std, verdict

@@ -33,6 +33,8 @@ __all__ = [
     "cell_config",
     "cell_key",
     "cell_predictions",
+    "collect",
+    "machine_name",
     "picture_frames",
     "plan_cells",
     "prepare_data",
@@ -296,8 +298,27 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def machine_name() -> str:
+    """This machine as a cell's record names it: ``"<CPU model>, <n> CPUs"``."""
+    return f"{cpu_name()}, {os.cpu_count()} CPUs"
+
+
 def cell_dir(out: Path, cell: Cell, key: str) -> Path:
     return out / "cells" / f"{cell.arch}-{cell.setup}-s{cell.seed}-{key}"
+
+
+def collect(profile: Profile, out: Path, cells: list[Cell]) -> tuple[list[dict[str, Any]], list[Cell]]:
+    """The records of the planned cells that are done, and the cells that are not."""
+    manifest = json.loads((out / "data" / "manifest.json").read_text())
+    done, missing = [], []
+    for cell in cells:
+        path = cell_dir(out, cell, cell_key(cell_config(profile, cell), manifest["digest"])) / "cell.json"
+        if path.is_file():
+            # where the cell is now (a study folder may have moved since it was trained)
+            done.append({**json.loads(path.read_text()), "run_dir": str(path.parent)})
+        else:
+            missing.append(cell)
+    return done, missing
 
 
 def run_cell(profile: Profile, cell: Cell, out: Path, manifest: dict[str, Any], progress: bool = False) -> dict:
@@ -368,7 +389,7 @@ def _train_and_score(profile, cell, cfg, key, run_dir, manifest, progress) -> di
         "steps": int(ckpt.get("step", 0)),
         "threads": torch.get_num_threads(),
         # a study may span sittings on different machines: each cell says which one trained it
-        "cpu": f"{cpu_name()}, {os.cpu_count()} CPUs",
+        "cpu": machine_name(),
         "cores": os.cpu_count(),
         "data_digest": manifest.get("data_digest", manifest["digest"]),
     }

@@ -8,7 +8,6 @@ and its cells are fixed before; the best checkpoint of a cell is chosen on its v
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -16,13 +15,12 @@ from typing import Any
 from sne_kornia.metrics import METRIC_NAMES
 
 from .aggregate import CONDITIONS, Row, aggregate
+from .budget import cell_seconds, machine_seconds, project_cells
 from .cells import (
     Cell,
-    cell_config,
-    cell_dir,
-    cell_key,
     cell_predictions,
-    cpu_name,
+    collect,
+    machine_name,
     picture_frames,
     prepare_data,
     study_datasets,
@@ -31,71 +29,13 @@ from .figures import delta_bar_chart, kitti_sheet, radar_plots, setup_sheet
 from .profiles import Profile, get_profile
 from .study import select_cells
 
-__all__ = ["collect", "format_rows", "machine_seconds", "project_cells", "project_plan", "write_report"]
+__all__ = ["format_rows", "write_report"]
 
 #: The tag of the real KITTI frame's predictions in a cell's ``predictions/``.
 KITTI_TAG = "kitti-um_000000"
 
 _SHORT = {"accuracy": "Acc", "precision": "Pre", "recall": "Rec", "fscore": "F", "iou": "IoU"}
 _COND_TITLE = {"test": "in-distribution test (day, sunset)", "shift": "lighting-shift test (night, fog, rain)"}
-
-
-def collect(profile: Profile, out: Path, cells: list[Cell]) -> tuple[list[dict[str, Any]], list[Cell]]:
-    """The records of the planned cells that are done, and the cells that are not."""
-    manifest = json.loads((out / "data" / "manifest.json").read_text())
-    done, missing = [], []
-    for cell in cells:
-        path = cell_dir(out, cell, cell_key(cell_config(profile, cell), manifest["digest"])) / "cell.json"
-        if path.is_file():
-            # where the cell is now (a study folder may have moved since it was trained)
-            done.append({**json.loads(path.read_text()), "run_dir": str(path.parent)})
-        else:
-            missing.append(cell)
-    return done, missing
-
-
-def machine_seconds(record: dict[str, Any]) -> float:
-    """What a cell took of its machine: its wall time x its threads / its machine's cores (seconds).
-
-    A cell resumed after a kill records the wall time of its last sitting only; the epochs' own times (in
-    ``train_time_s``) cover every sitting, so the larger of the two counts.
-    """
-    return _cell_seconds(record) * (record.get("threads") or 1) / (record.get("cores") or os.cpu_count() or 1)
-
-
-def _cell_seconds(record: dict[str, Any]) -> float:
-    return max(record["wall_s"], record.get("train_time_s") or 0.0)
-
-
-def project_cells(
-    planned: list[Cell], records: list[dict[str, Any]], cpu: str | None = None
-) -> list[tuple[Cell, float | None]]:
-    """Each planned cell with its projected machine seconds (None: no done cell of its kind), as
-    :func:`project_plan` counts them."""
-    if cpu is not None and any(r.get("cpu") == cpu for r in records):
-        records = [r for r in records if r.get("cpu") == cpu]
-    quietest: dict[tuple, float] = {}
-    for r in records:
-        kind = (r["table"], r["arch"], r.get("variant", ""), r["setup"])
-        quietest[kind] = min(quietest.get(kind, float("inf")), machine_seconds(r))
-    return [(c, quietest.get((c.table, c.arch, c.variant, c.setup))) for c in planned]
-
-
-def project_plan(
-    planned: list[Cell], records: list[dict[str, Any]], cpu: str | None = None
-) -> tuple[float, list[Cell]]:
-    """The machine time of the whole plan, each cell at the quietest done cell of its kind.
-
-    A cell's kind is its table, network, variant and setup (seeds cost the same). Load beside a cell only slows
-    it, so the fastest done cell of a kind is the closest to its undisturbed time. Where cells of this machine
-    (``cpu``, as records name it) are done, only they count: machines do not compare.
-
-    Returns:
-        ``(seconds, cells)``: the projected seconds of every planned cell whose kind has a done cell, and the
-        planned cells with none (not in the seconds).
-    """
-    cells = project_cells(planned, records, cpu)
-    return sum(s for _, s in cells if s is not None), [c for c, s in cells if s is None]
 
 
 def _plan_sentence(projected: list[tuple[Cell, float | None]], this_machine: bool) -> str:
@@ -244,12 +184,12 @@ def write_report(
     rows = aggregate(records)
     main = [r for r in rows if r["table"] == "main"]
     ablation = [r for r in rows if r["table"] == "ablation"]
-    train_s = sum(_cell_seconds(r) for r in records)
+    train_s = sum(cell_seconds(r) for r in records)
     threads = sorted({r.get("threads") for r in records})
     # Each cell holds `threads` of its machine's cores for its wall time: kept full, the study takes about this.
     machine_s = sum(machine_seconds(r) for r in records)
     machines = Counter(r.get("cpu", "not recorded") for r in records)
-    here = f"{cpu_name()}, {os.cpu_count()} CPUs"
+    here = machine_name()
     projected = project_cells(planned, records, here)
     lines = [
         f"# With and without SNE: the `{profile.name}` profile",

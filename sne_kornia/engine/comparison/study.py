@@ -12,10 +12,11 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from .cells import Cell, plan_cells, prepare_data, run_cell
+from .budget import cell_seconds, project_plan
+from .cells import Cell, collect, machine_name, plan_cells, prepare_data, run_cell
 from .profiles import Profile, get_profile
 
-__all__ = ["run_study", "select_cells"]
+__all__ = ["cell_line", "plan_line", "run_study", "select_cells"]
 
 
 def select_cells(
@@ -38,6 +39,40 @@ def select_cells(
     if seeds is not None:
         cells = [c for c in cells if c.seed in set(seeds)]
     return cells
+
+
+def plan_line(profile: Profile, out: Path, cells: list[Cell]) -> tuple[str, list[Cell]]:
+    """What a sitting will do, said before it trains: how many of ``cells`` are done, how many to train, and
+    about how long those take at the pace of the study's done cells on this machine; and the cells to train."""
+    done, todo = collect(profile, out, cells)
+    text = f"compare --profile {profile.name}: {len(cells)} cells, {len(done)} done, {len(todo)} to train"
+    if todo:
+        # every done cell of the study paces the projection, not only this sitting's selection
+        everything, _ = collect(profile, out, plan_cells(profile))
+        seconds, unknown = project_plan(todo, everything, machine_name())
+        if len(unknown) < len(todo):
+            text += (
+                f"; about {_duration(seconds)} of this machine's cores for "
+                f"{len(todo) - len(unknown)} of them (the wall time with --jobs keeping every core busy), at the "
+                "pace of the study's quietest done cell of each kind"
+            )
+        if unknown:
+            text += f"; {len(unknown)} with no done cell of {'its' if len(unknown) == 1 else 'their'} kind yet"
+    return text + ".", todo
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
+
+
+def cell_line(record: dict[str, Any], done: int, total: int) -> str:
+    """One line for a cell trained in this sitting: its scores and time, as it finishes."""
+    variant = f" ({record['variant']})" if record.get("variant") else ""
+    return (
+        f"cell {done}/{total} trained: {record['arch']}/{record['setup']}{variant} seed {record['seed']}: test F "
+        f"{100 * record['test']['fscore']:.1f} %, shift F {100 * record['shift']['fscore']:.1f} %, best epoch "
+        f"{record['best_epoch']}, {_duration(cell_seconds(record))}"
+    )
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -90,7 +125,18 @@ def run_study(
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     manifest = prepare_data(profile, out, progress=progress, accept_regenerated=accept_regenerated_data)
     cells = select_cells(profile, tables, archs, seeds)
+    text, todo = plan_line(profile, out, cells)
+    tqdm.write(text, file=sys.stderr)
     records: list[dict[str, Any]] = []
+    trained = 0
+
+    def finished(cell: Cell, record: dict[str, Any]) -> None:
+        nonlocal trained
+        records.append(record)
+        if cell in todo:  # a cached cell returns at once and says nothing
+            trained += 1
+            tqdm.write(cell_line(record, trained, len(todo)), file=sys.stderr)
+
     # a bar on a terminal only: a log file gets no escape codes (the cells print a plain line per epoch)
     bar = tqdm(
         total=len(cells),
@@ -101,7 +147,7 @@ def run_study(
     if jobs == 1:
         for cell in cells:
             bar.set_postfix_str(f"{cell.arch}/{cell.setup}/s{cell.seed}")
-            records.append(run_cell(profile, cell, out, manifest, progress=progress))
+            finished(cell, run_cell(profile, cell, out, manifest, progress=progress))
             bar.update(1)
     else:
         threads = max(1, (os.cpu_count() or 1) // jobs)
@@ -110,7 +156,7 @@ def run_study(
             pending = {pool.submit(_run_one, profile, c, str(out), manifest): c for c in cells}
             for done in futures.as_completed(pending):
                 cell = pending[done]
-                records.append(done.result())
+                finished(cell, done.result())
                 bar.set_postfix_str(f"{cell.arch}/{cell.setup}/s{cell.seed}")
                 bar.update(1)
     bar.close()
