@@ -347,3 +347,26 @@ def test_fusenet_dropout_only_in_training_and_keeps_the_weights_layout():
         assert torch.equal(net(x, aux), net(x, aux))
     with pytest.raises(ValueError, match="dropout"):
         FuseNet(2, 3, 1, width=W, dropout=1.0)
+
+
+def test_segnet_classifier_std_starts_near_zero_logits_and_changes_nothing_else():
+    # He-normal fan-out on a 2-output classifier gives initial logits of std ~3 (initial loss ~2x ln 2), which
+    # made a from-scratch SegNet collapse to the background prior in a study run; N(0, 0.01) starts near 0.
+    x = torch.rand(2, 3, 64, 96)
+    torch.manual_seed(0)
+    he = SegNet(2, width=W)
+    torch.manual_seed(0)
+    small = SegNet(2, width=W, classifier_std=0.01)
+    classifier = small.decoder.blocks[-1][-1]
+    assert isinstance(classifier, nn.Conv2d) and classifier.out_channels == 2
+    assert float(classifier.weight.std()) == pytest.approx(0.01, rel=0.2) and not classifier.bias.any()
+    he_params, small_params = dict(he.named_parameters()), dict(small.named_parameters())
+    assert he_params.keys() == small_params.keys()  # the same checkpoint layout
+    changed = [k for k in he_params if not torch.equal(he_params[k], small_params[k])]
+    name = next(n for n, m in small.named_modules() if m is classifier)
+    assert changed == [f"{name}.weight"]  # its bias was zero before too
+    with torch.no_grad():
+        assert small(x).std() < 0.1 * he(x).std()
+    for bad in (0.0, -0.01):
+        with pytest.raises(ValueError, match="classifier_std"):
+            SegNet(2, width=W, classifier_std=bad)

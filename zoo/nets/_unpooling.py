@@ -50,6 +50,9 @@ class SegNetDecoder(nn.Module):
         dropout: probability of the dropout after each of the ``dropout_blocks`` deepest decoder blocks
             (0: none, SegNet; FuseNet implementations use 0.4 on three).
         dropout_blocks: how many of the deepest decoder blocks end with dropout.
+        classifier_std: the classifier's initial weights ~ N(0, std) with zero bias, as torchvision initialises
+            VGG's classifier (0.01); None: He-normal like the other convolutions, which with two outputs gives
+            initial logits of std about 3 (an initial loss about twice ln 2).
 
     Shape:
         - Input: the deepest pooled features :math:`(B, C_5, H/32, W/32)` and the encoder's pooling indices
@@ -64,8 +67,11 @@ class SegNetDecoder(nn.Module):
         num_classes: int,
         dropout: float = 0.0,
         dropout_blocks: int = 3,
+        classifier_std: float | None = None,
     ) -> None:
         super().__init__()
+        if classifier_std is not None and not classifier_std > 0:
+            raise ValueError(f"classifier_std must be > 0 or None, got {classifier_std!r}")
         if len(channels) != len(depths):
             raise ValueError(f"channels and depths must have equal lengths, got {len(channels)}, {len(depths)}")
         check_dropout(dropout)
@@ -80,12 +86,16 @@ class SegNetDecoder(nn.Module):
             if i > 0:
                 layers += conv_bn_relu(c, out)
             else:
-                layers.append(nn.Conv2d(c, num_classes, 3, padding=1))
+                classifier = nn.Conv2d(c, num_classes, 3, padding=1)
+                layers.append(classifier)
             if dropout > 0 and len(blocks) < dropout_blocks:
                 layers.append(nn.Dropout(dropout))
             blocks.append(nn.Sequential(*layers))
         self.blocks = nn.ModuleList(blocks)  # deepest first
         init_conv_bn(self)
+        if classifier_std is not None:
+            nn.init.normal_(classifier.weight, 0.0, classifier_std)
+            nn.init.zeros_(classifier.bias)
 
     def forward(self, x: Tensor, indices: Sequence[Tensor]) -> Tensor:
         if len(indices) != len(self.blocks):

@@ -40,6 +40,8 @@ class SegNet(nn.Module):
         backbone_weights: a local torchvision/timm ``vgg16_bn`` ImageNet state_dict file for the encoder
             (needs ``width=1``); the first conv is adapted to ``in_channels``.
         width: channel multiplier of encoder and decoder (1.0 = the paper's).
+        classifier_std: initial weights of the classifier ~ N(0, std) (see
+            :class:`~zoo.nets._unpooling.SegNetDecoder`); None: He-normal like the other layers.
 
     Shape:
         - Input: :math:`(B, C_{in}, H, W)`, H and W multiples of :attr:`size_divisor` (32).
@@ -62,13 +64,16 @@ class SegNet(nn.Module):
         backbone: str | None = None,
         backbone_weights: str | os.PathLike | None = None,
         width: float = 1.0,
+        classifier_std: float | None = None,
     ) -> None:
         super().__init__()
         self.num_classes = check_num_classes("SegNet", num_classes)
         self.in_channels, _ = check_channels("SegNet", in_channels, aux_channels, streams=1)
         check_backbone("SegNet", backbone, ("vgg16_bn",))
         self.encoder = VGG16BNEncoder(in_channels, width)
-        self.decoder = SegNetDecoder(self.encoder.channels, self.encoder.depths, num_classes)
+        self.decoder = SegNetDecoder(
+            self.encoder.channels, self.encoder.depths, num_classes, classifier_std=classifier_std
+        )
         if backbone_weights is not None:
             self.encoder.load_imagenet(backbone_weights)
 

@@ -16,6 +16,14 @@ variant at width 0.25 unless said): DeepLab's dropout 0.5 and fc6 dilation 12: 8
 still the last but one of 20 (the cosine schedule ends the learning, not the network), so session 6 tried a
 longer budget, again on validation only: 600 steps (60 of warm-up) gave 92.5 % (best epoch 27 of 40), chosen;
 about 290 s more of one core per DA-CNN cell.
+
+SegNet's classifier starts at N(0, 0.01) in ``cpu`` (session 7). With the He-normal initialisation of its other
+convolutions, its two-output classifier gave initial logits of std about 3: the loss rose to 1.0-1.8 in the
+warm-up, and every SegNet cell then predicted the background prior for 2-5 epochs before it learnt; SegNet RGB
+seed 2 never recovered (val F 0 from epoch 9 of 20; best 27.9 %, epoch 1; the cells trained so are in the
+history, e3e44f7). Pilots on validation only (RGB): seed 2 with peak lr 1e-3: 75.0 %; with 90 warm-up steps:
+78.1 %; with the classifier at N(0, 0.01): 80.2 % (seed 1: 80.0 %, against 78.9 % before), the loss falling from
+the first epoch; chosen. FuseNet shares the decoder but learnt in every cell; it keeps the He initialisation.
 """
 
 from __future__ import annotations
@@ -149,7 +157,8 @@ def _cpu_profile() -> Profile:
         networks={
             "deeplabv3plus": (NetworkSpec("resnet18"), single),
             "unet": (NetworkSpec(model_kwargs={"base_width": 16}), single),
-            "segnet": (NetworkSpec(model_kwargs={"width": 0.25}), single),
+            # the classifier at N(0, 0.01): with He-normal it collapsed to the prior (see the module docstring)
+            "segnet": (NetworkSpec(model_kwargs={"width": 0.25, "classifier_std": 0.01}), single),
             "denseaspp": (NetworkSpec("densenet_tiny"), single),
             "gscnn": (NetworkSpec("resnet18", {"aspp_channels": 64, "output_stride": 16}), single),
             "dupsampling": (NetworkSpec("resnet18", {"decoder_channels": 64}), single),
