@@ -218,9 +218,11 @@ def write_report(
         f"**Budget**: {profile.budget_note}; "
         + ", ".join(f"{k}={v}" for k, v in profile.train.items())
         + ". The best checkpoint of each cell is chosen on its validation F-score; no ImageNet weights. The "
-        "training settings were fixed before any cell of the study ran, from validation scores only (pilot runs on "
-        "the validation split, and the AdamW one-cycle settings that made U-Net and FuseNet learn in 300 steps): "
-        "the test splits played no part in them.",
+        "training settings were chosen from validation scores only (pilot runs on the validation split, and the "
+        "AdamW one-cycle settings that made U-Net and FuseNet learn in 300 steps): the test splits played no part "
+        "in them. A network's own settings (under Networks) were chosen the same way where its cells did not "
+        "learn in time on validation (the profile's notes give the pilots); all the cells of such a network were "
+        "trained again with them (the settings are part of each cell's key).",
         "",
         "**Networks**: "
         + "; ".join(f"{a} ({s.describe()}: {', '.join(st)})" for a, (s, st) in profile.networks.items())
