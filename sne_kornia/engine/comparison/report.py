@@ -274,10 +274,10 @@ def write_report(
         for k, v in speed.items():
             secs = plan.get(k, [])
             known = [x for x in secs if x is not None]
-            projected = f"{sum(known) / 3600:.2f}" + (
+            hours = f"{sum(known) / 3600:.2f}" + (
                 f" ({len(secs) - len(known)} unknown)" if len(known) < len(secs) else ""
             )
-            lines.append(f"| {k} | {sum(v) / len(v):.1f} | {len(secs)} | {projected} |")
+            lines.append(f"| {k} | {sum(v) / len(v):.1f} | {len(secs)} | {hours} |")
         lines += [
             "",
             "Projected machine time: every planned cell of the network at the quietest done cell of its setup "

@@ -44,11 +44,12 @@ def select_cells(
 def plan_line(profile: Profile, out: Path, cells: list[Cell]) -> tuple[str, list[Cell]]:
     """What a sitting will do, said before it trains: how many of ``cells`` are done, how many to train, and
     about how long those take at the pace of the study's done cells on this machine; and the cells to train."""
-    done, todo = collect(profile, out, cells)
-    text = f"compare --profile {profile.name}: {len(cells)} cells, {len(done)} done, {len(todo)} to train"
+    # every done cell of the study paces the projection, not only this sitting's selection (a part of the plan)
+    everything, missing = collect(profile, out, plan_cells(profile))
+    not_done = set(missing)
+    todo = [c for c in cells if c in not_done]
+    text = f"compare --profile {profile.name}: {len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to train"
     if todo:
-        # every done cell of the study paces the projection, not only this sitting's selection
-        everything, _ = collect(profile, out, plan_cells(profile))
         seconds, unknown = project_plan(todo, everything, machine_name())
         if len(unknown) < len(todo):
             text += (
