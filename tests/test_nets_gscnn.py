@@ -159,6 +159,36 @@ def test_output_stride_and_paper_widths():
         assert net16(torch.rand(1, 3, 48, 64)).shape == (1, 2, 48, 64)
 
 
+def test_shape_scale_runs_the_shape_stream_smaller_and_keeps_full_size_boundaries():
+    full, half = _net(), _net(shape_scale=0.5)
+    half.load_state_dict(full.state_dict())  # the same weights: the option adds no parameter
+    seen = []
+    half.shape_stream.blocks[0].register_forward_hook(lambda m, i, o: seen.append(tuple(o.shape[-2:])))
+    x = torch.rand(2, 3, 37, 53)
+    out = half(x)
+    assert seen == [(19, 27)]  # halves rounded up: the stride-2 features' own size
+    assert out.shape == (2, 2, 37, 53) and half.last_edge_logits.shape == (2, 1, 37, 53)
+    sum(half.auxiliary_loss(out, {"label": torch.zeros(2, 37, 53, dtype=torch.long)}).values()).backward()
+    assert half.shape_stream.blocks[0].conv1.weight.grad.abs().sum() > 0
+    full.eval(), half.eval()
+    with torch.no_grad():
+        assert not torch.allclose(full(x), half(x))  # the boundary branch sees another map
+
+
+def test_shape_scale_one_is_the_default_network():
+    a, b = _net().eval(), _net(shape_scale=1).eval()
+    b.load_state_dict(a.state_dict())
+    x = torch.rand(1, 3, 32, 48)
+    with torch.no_grad():
+        assert torch.equal(a(x), b(x))
+
+
+@pytest.mark.parametrize("bad", [0, -0.5, 1.5, True, "0.5", None])
+def test_shape_scale_refuses_values_outside_zero_one(bad):
+    with pytest.raises(ValueError, match="shape_scale must be a number in \\(0, 1\\]"):
+        _net(shape_scale=bad)
+
+
 def test_parameter_counts_at_the_papers_resnet_configurations():
     # Regression figures reported with the network (docs/benchmarks.md); the paper publishes no count.
     with torch.device("meta"):

@@ -5,10 +5,11 @@ Takikawa, Acuna, Jampani, Fidler, "Gated-SCNN: Gated Shape CNNs for Semantic Seg
 
 - regular stream: a ResNet at output stride 8 (dilated, as the authors' trunk); its stride-4 features feed the
   decoder, its last features the ASPP.
-- shape stream, at the full input resolution: the first convolution's features (stride 2, upsampled), three
-  residual blocks each followed by a 1x1 reduction (64 -> 32 -> 16 -> 8) and a gated convolutional layer
-  (:class:`~zoo.nets.layers.gated_conv.GatedSpatialConv2d`) gated by res3, res4 and res5 (the third, fourth and
-  last stages, each reduced to one channel by a 1x1 conv and upsampled), then a 1x1 conv to the boundary logits.
+- shape stream, at the full input resolution (``shape_scale`` lowers it, for a CPU budget): the first
+  convolution's features (stride 2, upsampled), three residual blocks each followed by a 1x1 reduction
+  (64 -> 32 -> 16 -> 8) and a gated convolutional layer (:class:`~zoo.nets.layers.gated_conv.GatedSpatialConv2d`)
+  gated by res3, res4 and res5 (the third, fourth and last stages, each reduced to one channel by a 1x1 conv and
+  upsampled), then a 1x1 conv to the boundary logits.
 - fusion: the boundary probabilities and the input's Canny edges (:func:`~zoo.nets.layers.canny.canny_edges`,
   OpenCV, not differentiable) are mixed by a 1x1 conv and a sigmoid into one map, which the ASPP takes as an
   extra branch next to image pooling, a 1x1 and three atrous 3x3 convs (:class:`EdgeASPP`); then the DeepLabv3+
@@ -149,6 +150,9 @@ class GSCNN(nn.Module):
         edge_weight: weight of the boundary BCE (20, the paper's lambda_1).
         attention_weight: weight of the edge-attention term (1, the authors'); 0 drops it.
         attention_threshold: the boundary probability above which the edge-attention term counts (0.8).
+        shape_scale: the shape stream's resolution as a fraction of the input's, in (0, 1]: 1 (default) is the
+            paper's full resolution; 0.5 runs it at the stride-2 features' own size, about 4x cheaper, and
+            upsamples its boundary logits (bilinear) to the input size for the fusion and the boundary loss.
 
     Shape:
         - Input: :math:`(B, C_{in}, H, W)`; ``edges``: optional precomputed Canny edges :math:`(B, 1, H, W)`
@@ -179,6 +183,7 @@ class GSCNN(nn.Module):
         edge_weight: float = 20.0,
         attention_weight: float = 1.0,
         attention_threshold: float = 0.8,
+        shape_scale: float = 1.0,
     ) -> None:
         super().__init__()
         self.num_classes = check_num_classes("GSCNN", num_classes)
@@ -195,6 +200,9 @@ class GSCNN(nn.Module):
                 raise ValueError(f"GSCNN: {name} must be a non-negative number, got {value!r}")
         if not (isinstance(attention_threshold, (int, float)) and 0.0 <= attention_threshold < 1.0):
             raise ValueError(f"GSCNN: attention_threshold must be in [0, 1), got {attention_threshold!r}")
+        if not (isinstance(shape_scale, (int, float)) and not isinstance(shape_scale, bool) and 0 < shape_scale <= 1):
+            raise ValueError(f"GSCNN: shape_scale must be a number in (0, 1], got {shape_scale!r}")
+        self.shape_scale = float(shape_scale)
         self.canny_thresholds = (low, high)
         self.canny_range = check_value_range(canny_range)
         self.boundary_radius = boundary_radius
@@ -247,7 +255,7 @@ class GSCNN(nn.Module):
         elif edges.ndim != 4 or edges.shape[1] != 1 or edges.shape[0] != x.shape[0] or edges.shape[-2:] != size:
             raise ValueError(f"GSCNN: edges must be (B, 1, H, W) as x {tuple(x.shape)}, got {tuple(edges.shape)}")
         feats = self.encoder.body(x)
-        edge_logits = self.shape_stream(feats[0], feats[-3:], size)
+        edge_logits = _resize(self.shape_stream(feats[0], feats[-3:], self._shape_size(size)), size)
         boundary = torch.sigmoid(self.fusion(torch.cat([torch.sigmoid(edge_logits), edges.detach().to(x.dtype)], 1)))
         deep = self.aspp_project(self.aspp(feats[-1], boundary))
         low = feats[self.encoder.low_index]
@@ -255,6 +263,12 @@ class GSCNN(nn.Module):
         # Kept for auxiliary_loss (one (B, 1, H, W) map; the autograd graph it holds is the step's own).
         self.last_edge_logits = edge_logits
         return _resize(logits, size)
+
+    def _shape_size(self, size: Sequence[int]) -> Sequence[int]:
+        if self.shape_scale == 1.0:
+            return size  # as given: traced sizes stay symbolic (ONNX export)
+        # Halves rounded up: at 0.5 that is a stride-2 convolution's output, so the first features need no resize.
+        return tuple(max(1, int(int(n) * self.shape_scale + 0.5)) for n in size)
 
     def auxiliary_loss(self, logits: Tensor, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """The boundary terms of the dual-task loss for the last forward (the protocol of :mod:`zoo.architectures`).

@@ -24,6 +24,15 @@ seed 2 never recovered (val F 0 from epoch 9 of 20; best 27.9 %, epoch 1; the ce
 history, e3e44f7). Pilots on validation only (RGB): seed 2 with peak lr 1e-3: 75.0 %; with 90 warm-up steps:
 78.1 %; with the classifier at N(0, 0.01): 80.2 % (seed 1: 80.0 %, against 78.9 % before), the loss falling from
 the first epoch; chosen. FuseNet shares the decoder but learnt in every cell; it keeps the He initialisation.
+
+GSCNN and RoadSeg were made cheaper in session 8 for the 4-hour budget alone (no score asked for it): with every
+cell done, the profile projected to 4.81 h of the 2-core AMD EPYC, 2.0 h of it RoadSeg's six main cells (1.14 h)
+and GSCNN's nine (0.87 h), the two slowest networks (1.7 and 3.1 training images/s). GSCNN's shape stream runs
+at half the input resolution (``shape_scale=0.5``: its first residual block at full resolution was most of the
+network's cost; 1.6x faster per step, measured) for 200 steps (20 of warm-up); RoadSeg's main cells train 150
+steps (15 of warm-up). The network itself is the paper's (two ResNet-18 encoders, the dense decoder). For
+scale, on validation before the change: RoadSeg SNE-RGBD 96.5-96.7 % at 300 steps, 95.0 % at the ablation's 100;
+GSCNN SNE-depth 94.9-95.5 % at 300 steps. The cells trained before the change are in the history (455d11c).
 """
 
 from __future__ import annotations
@@ -139,7 +148,7 @@ def _cpu_profile() -> Profile:
     single, fusion = SINGLE_MODAL, FUSION
     return Profile(
         name="cpu",
-        description="a 2-core CPU: 64x224 frames, reduced widths, 300 AdamW steps per cell",
+        description="a 2-core CPU: 64x224 frames, reduced widths, 150-600 AdamW steps per cell",
         data=DataSpec(size=(64, 224), frames=200, shift_frames=40),
         train={
             "optimizer": "adamw",
@@ -160,7 +169,15 @@ def _cpu_profile() -> Profile:
             # the classifier at N(0, 0.01): with He-normal it collapsed to the prior (see the module docstring)
             "segnet": (NetworkSpec(model_kwargs={"width": 0.25, "classifier_std": 0.01}), single),
             "denseaspp": (NetworkSpec("densenet_tiny"), single),
-            "gscnn": (NetworkSpec("resnet18", {"aspp_channels": 64, "output_stride": 16}), single),
+            # the shape stream at half resolution and 200 steps, RoadSeg at 150: the 4-hour budget (module docstring)
+            "gscnn": (
+                NetworkSpec(
+                    "resnet18",
+                    {"aspp_channels": 64, "output_stride": 16, "shape_scale": 0.5},
+                    train={"max_steps": 200, "warmup_steps": 20},
+                ),
+                single,
+            ),
             "dupsampling": (NetworkSpec("resnet18", {"decoder_channels": 64}), single),
             "fusenet": (NetworkSpec(model_kwargs={"width": 0.25}), fusion),
             "rtfnet": (NetworkSpec("resnet18"), fusion),
@@ -174,7 +191,7 @@ def _cpu_profile() -> Profile:
                 ),
                 fusion,
             ),
-            "roadseg": (NetworkSpec("resnet18"), fusion),
+            "roadseg": (NetworkSpec("resnet18", train={"max_steps": 150, "warmup_steps": 15}), fusion),
         },
         seeds=(0, 1, 2),
         # One encoder of concatenated inputs vs two encoders, x no / dense skips, at ResNet-18; sparse skips and
@@ -186,8 +203,8 @@ def _cpu_profile() -> Profile:
         # rates its cells ran at quietly, the main matrix alone projects to about 4 hours of a 2-core AMD EPYC
         ablation_train={"max_steps": 100, "warmup_steps": 10},
         ablation_seeds=(0,),
-        budget_note="300 optimiser steps of batch 8 per main cell (2,400 images; DA-CNN 600), 100 per ablation cell; "
-        "validation after each epoch",
+        budget_note="300 optimiser steps of batch 8 per main cell (2,400 images; DA-CNN 600, GSCNN 200, RoadSeg 150), "
+        "100 per ablation cell; validation after each epoch",
     )
 
 
