@@ -221,8 +221,9 @@ def write_report(
         "training settings were chosen from validation scores only (pilot runs on the validation split, and the "
         "AdamW one-cycle settings that made U-Net and FuseNet learn in 300 steps): the test splits played no part "
         "in them. A network's own settings (under Networks) were chosen the same way where its cells did not "
-        "learn in time on validation (the profile's notes give the pilots); all the cells of such a network were "
-        "trained again with them (the settings are part of each cell's key).",
+        "learn in time on validation, or cut where the network alone overran the study's time budget (the "
+        "profile's notes give the pilots and the reasons; no test score asked for either); all the cells of such "
+        "a network were trained again with them (the settings are part of each cell's key).",
         "",
         "**Networks**: "
         + "; ".join(f"{a} ({s.describe()}: {', '.join(st)})" for a, (s, st) in profile.networks.items())
