@@ -303,12 +303,17 @@ def targets_section(quick: bool) -> str:
     table = ["| ratio (1242x375, CPU) | measured | target |", "|---|---:|---|"]
     table += [f"| {name} | {value:.2f} | {target} |" for name, value, target in rows]
     medians = ", ".join(f"{name} {statistics.median(t):.1f}" for name, t in times.items())
+    load_after, cores = os.getloadavg()[0], os.cpu_count() or 1
+    load = (
+        "above the core count other work shared the CPU, and the ratios are the figures to read"
+        if max(load_before, load_after) > cores
+        else "not above the core count: no other work competed for the CPU"
+    )
     return (
         f"Median of the per-round ratios over {rounds} interleaved rounds (every case once per round, in turn), "
         f"torch threads = {torch.get_num_threads()}, OpenCV threads = {cv2.getNumThreads()}. Median ms: {medians}. "
-        f"Load average (1 min) at the start / end: {load_before:.1f} / {os.getloadavg()[0]:.1f} on "
-        f"{os.cpu_count()} cores: above the core count other work shared the CPU, and the ratios are the figures "
-        "to read. Accuracy of the same estimators: the tables above (default 0.019 / 1.00 deg against CROSS_PRODUCT "
+        f"Load average (1 min) at the start / end: {load_before:.1f} / {load_after:.1f} on {cores} cores: {load}. "
+        "Accuracy of the same estimators: the tables above (default 0.019 / 1.00 deg against CROSS_PRODUCT "
         "0.076 / 1.86 on the analytic scenes / 3F2N frame).\n\n" + "\n".join(table)
     )
 

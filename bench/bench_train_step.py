@@ -124,17 +124,29 @@ def roadseg_sizes(steps: int, quick: bool) -> str:
             if variant == "channels-last":
                 model = model.to(memory_format=torch.channels_last)
                 x = {k: (v.contiguous(memory_format=torch.channels_last) if v.ndim == 4 else v) for k, v in x.items()}
-            step_model = torch.compile(model) if variant == "compile" else model
+            if variant == "compile":
+                # A fresh, static-shape compile per size: recompiling the first size's graph for the second with
+                # dynamic shapes failed in inductor (torch 2.14.1: "TensorReferenceAnalysis has no attribute
+                # python_mod"), and a static graph per input size is what a training run of one size compiles.
+                torch._dynamo.reset()
+                step_model = torch.compile(model, dynamic=False)
+            else:
+                step_model = model
             opt = torch.optim.SGD(model.parameters(), lr=1e-3, momentum=0.9)
             times = []
-            for i in range(steps + 1):
-                t = time.perf_counter()
-                loss = freespace_loss(step_model(x), x["label"])
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                if i:  # the first step compiles / allocates
-                    times.append(time.perf_counter() - t)
+            try:
+                for i in range(steps + 1):
+                    t = time.perf_counter()
+                    loss = freespace_loss(step_model(x), x["label"])
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    if i:  # the first step compiles / allocates
+                        times.append(time.perf_counter() - t)
+            except Exception as exc:  # one variant failing must not lose the others' rows
+                lines.append(f"| {h}x{w} | {b} | {variant} | failed: {type(exc).__name__} | - |")
+                print(lines[-1], flush=True)
+                continue
             rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
             lines.append(f"| {h}x{w} | {b} | {variant} | {min(times):.2f} | {rss:.1f} |")
             print(lines[-1], flush=True)
