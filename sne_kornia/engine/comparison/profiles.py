@@ -261,10 +261,10 @@ def _demo_profile() -> Profile:
             "weight_decay": 1e-4,
             "schedule": "cosine",
             "warmup_steps": 7,
-            # 70 steps keep `make demo` from a fresh clone within 10 minutes on a 2-core AMD EPYC (8 min 46 s; 100
-            # steps took 11 min 31 s there, 8 min 52 s on the Intel Xeon of earlier sittings); the with/without gap
-            # held on validation in both seeds at 70 (README)
-            "max_steps": 70,
+            # 60 steps keep `make demo` from a fresh clone within 10 minutes on a 2-core AMD EPYC (at 70 it took
+            # 8 min 46 s in one sitting and 10 min 18 s, quiet, in another; 100 steps 11 min 31 s); the README
+            # gives the figures of the last run
+            "max_steps": 60,
             "batch_size": 8,
             "eval_batch_size": 8,
             "patience": 0,
@@ -273,7 +273,7 @@ def _demo_profile() -> Profile:
         },
         networks={"roadseg": (NetworkSpec("resnet18"), FUSION)},
         seeds=(0, 1),
-        budget_note="70 optimiser steps of batch 8 per cell (560 images)",
+        budget_note="60 optimiser steps of batch 8 per cell (480 images)",
     )
 
 
