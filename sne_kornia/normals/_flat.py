@@ -113,10 +113,18 @@ def inverse_noise_bound(d_c: Tensor, out: Tensor | None = None) -> Tensor:
 
 def resolved_sign(delta: Tensor, inv_bound: Tensor, out: Tensor | None = None) -> Tensor:
     """``sgn(delta)`` where ``|delta|`` is above rounding noise (:data:`NOISE_ULPS`), else 0; ``inv_bound`` is
-    :func:`inverse_noise_bound`. Three float ops (``trunc(clamp(delta / bound, -1, 1))``), cheaper than a
-    comparison and a select on a CPU."""
+    :func:`inverse_noise_bound`. Three float ops, cheaper than a comparison and a select on a CPU.
+
+    Out-of-place (autograd, tracing) ``trunc(clamp(delta / bound, -1, 1))``; into ``out``, ``sgn(hardshrink(delta /
+    bound, 1 - eps / 2))``, the same values (``|x| > 1 - eps / 2`` is ``|x| >= 1``, and ``sgn`` of the survivors
+    is their sign; only the sign of a zero can differ, which no sum sees): PyTorch's CPU ``trunc`` is not
+    vectorised, 25x the time of ``sign`` or ``hardshrink`` on 131072 float32 on the benchmark machine.
+    """
     scaled = torch.mul(delta, inv_bound, out=out)
-    return torch.trunc(scaled.clamp_(-1.0, 1.0) if out is not None else scaled.clamp(-1.0, 1.0), out=out)
+    if out is None:
+        return torch.trunc(scaled.clamp(-1.0, 1.0))
+    just_below_one = 1.0 - torch.finfo(delta.dtype).eps / 2
+    return torch.ops.aten.hardshrink.out(scaled, just_below_one, out=out).sign_()
 
 
 def slope_times_depth(g_u: Tensor, g_v: Tensor, d_c: Tensor, du: int, dv: int, out: Tensor | None = None) -> Tensor:
