@@ -7,8 +7,8 @@ with the method, the formulas and every convention). Around them:
 - :mod:`~sne_kornia.normals.kernels`: the inverse-depth derivative kernels (``"edge_aware"``, ``"fd"``, ...);
 - ``_tangent``, ``_device``: the default method's CPU kernel (chunked, with a hand-written backward) and its
   whole-image path for GPUs and ``torch.compile``;
-- ``_flat``, ``_methods``, ``_sne_sums``: the kernels of the other methods (flat layout, the four methods, SNE's
-  sums and their hand-written backward);
+- ``_flat``, ``_methods``, ``_sne_sums``, ``_sne_fused``: the kernels of the other methods (flat layout, the four
+  methods, SNE's sums and their hand-written backward, the sums' fused CPU kernel);
 - :mod:`~sne_kornia.normals.official`: the SNE-RoadSeg authors' implementation, quirks included;
 - :mod:`~sne_kornia.normals.metrics`: angular errors and the 3F2N protocol;
 - :mod:`~sne_kornia.normals.scenes` and :mod:`~sne_kornia.normals.primitives`: analytic scenes with exact normals;

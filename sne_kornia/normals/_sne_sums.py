@@ -97,13 +97,18 @@ def _sums_span(
 def sne_sums(
     img: Flat, d_c: Tensor, g_u: Tensor, g_v: Tensor, q: Tensor, w: Tensor, plain: bool
 ) -> tuple[Tensor, Tensor]:
-    """``(A, S)``, both ``(B, L)``; ``d_c`` is ``img.at(0)``. ``plain``: out-of-place ops (tracing); else chunked,
-    and differentiable through :class:`_SNESums` where autograd needs it."""
+    """``(A, S)``, both ``(B, L)``; ``d_c`` is ``img.at(0)``. ``plain``: out-of-place ops (tracing); with autograd
+    :class:`_SNESums` (chunked); else on a CPU the fused kernel of :mod:`sne_kornia.normals._sne_fused`, and the
+    chunked one on other devices."""
     if plain:
         zeros = torch.zeros_like(d_c)
         return _sums_span(img, 0, img.length, d_c, g_u, g_v, q, w, zeros, zeros, NO_BUFFERS)
     if torch.is_grad_enabled() and any(t.requires_grad for t in (d_c, g_u, g_v, q, w)):
         return _SNESums.apply(img.data, g_u, g_v, q, w, img)
+    if d_c.device.type == "cpu":
+        from sne_kornia.normals._sne_fused import fused_sums  # imports Numba: only where SNE runs on a CPU
+
+        return fused_sums(img, g_u, g_v, q, w)
     return _sums_chunked(img, g_u, g_v, q, w)
 
 
