@@ -11,9 +11,10 @@ available), at 1242x375 (KITTI) and 640x480, batch 1 and 8: the no-grad inferenc
 
 Targets (#13), timed interleaved so that the machine's load hits both sides alike: the default estimator against
 OpenCV CROSS_PRODUCT at 1242x375, batch 8 against 8 x batch 1, forward + backward against inference, the paper's
-SNE against the default; each as the median of the per-round ratios. ``--device cuda``: frames/s of the default
-estimator on the GPU at 640x480, batch 1 and 64 (eager, and the device path under ``torch.compile``), next to
-3F2N's published 21 kHz.
+SNE against the default; each as the median of the per-round ratios, then once more in a fresh process with
+PyTorch's ``THP_MEM_ALLOC_ENABLE=1`` (huge pages for large tensors: fewer page faults). ``--device cuda``:
+frames/s of the default estimator on the GPU at 640x480, batch 1 and 64 (eager, and the device path under
+``torch.compile``), next to 3F2N's published 21 kHz.
 
 Usage: ``python bench/bench_normals.py [--quick] [--no-write] [--device cuda]``; writes the ``normals`` section of
 docs/benchmarks.md.
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -372,6 +374,24 @@ def _previous_accuracy() -> str | None:
     return parts[2].split("### Targets", 1)[0].split("### Speed", 1)[0].strip()
 
 
+THP = "THP_MEM_ALLOC_ENABLE"
+
+
+def targets_with_huge_pages(quick: bool) -> str:
+    """:func:`targets_section` in a fresh process with ``THP_MEM_ALLOC_ENABLE=1``: PyTorch reads it once, at its
+    first allocation, so it cannot be switched on in this one."""
+    cmd = [sys.executable, __file__, "--targets-only", *(["--quick"] if quick else [])]
+    out = subprocess.run(cmd, env={**os.environ, THP: "1"}, capture_output=True, text=True, check=True).stdout
+    with_thp = out.strip()
+    return (
+        f"The same, in a fresh process with `{THP}=1` (PyTorch's switch for transparent huge pages on its "
+        "allocations of 2 MB or more, where the kernel allows them, `madvise` here): a fresh 1242x375 batch-8 "
+        "output is 45 MB, about 11,000 page faults of 4 KiB per call without it (the C library returns such "
+        "blocks to the system on every free) and about 190 with it. Numbers are unchanged; only the time of "
+        "the first touch of new memory differs.\n\n" + with_thp
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small smoke run (fewer kernels, batches, repeats)")
@@ -386,7 +406,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--device", choices=("cpu", "cuda"), default="cpu", help="cuda: also the GPU frames/s (needs a CUDA device)"
     )
+    parser.add_argument("--targets-only", action="store_true", help=argparse.SUPPRESS)  # the huge-page rerun
     args = parser.parse_args(argv)
+    if args.targets_only:
+        torch.set_num_threads(2)
+        cv2.setNumThreads(2)
+        print(targets_section(args.quick))
+        return 0
     if args.device == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: no CUDA device here (torch.cuda.is_available() is False)")
     torch.set_num_threads(2)
@@ -412,7 +438,10 @@ def main(argv: list[str] | None = None) -> int:
         acc_md,
     ]
     if not args.skip_speed:
-        body += ["### Targets (#13)", targets_section(args.quick), "### Speed", speed_section(args.quick)]
+        targets = [targets_section(args.quick)]
+        if os.environ.get(THP) != "1":
+            targets.append(targets_with_huge_pages(args.quick))
+        body += ["### Targets (#13)", *targets, "### Speed", speed_section(args.quick)]
         body += ["### GPU", gpu_section(args.quick) if args.device == "cuda" else GPU_NOT_RUN]
     if reused is not None:
         body = [reused] + body[2:]

@@ -96,3 +96,25 @@ def test_fused_kernel_is_safe_from_threads(bumpy_depth, make_camera) -> None:
             t.join()
     for a, b in zip(alone, together):
         assert b is not None and torch.equal(a, b)
+
+
+class _Depths(torch.utils.data.Dataset):
+    def __init__(self, depths: list[torch.Tensor], k: torch.Tensor) -> None:
+        self.depths, self.k = depths, k
+
+    def __len__(self) -> int:
+        return len(self.depths)
+
+    def __getitem__(self, i: int) -> torch.Tensor:
+        with torch.no_grad():
+            return estimate_normals(self.depths[i], self.k, method="sne", kernel="fd")[0]
+
+
+def test_fused_kernel_runs_in_forked_loader_workers(bumpy_depth, make_camera) -> None:
+    # The parent compiles (and runs) the kernel first; forked workers inherit it and must neither hang nor differ.
+    depths = [bumpy_depth(1, 24, 32, torch.float32, seed=i) for i in range(4)]
+    k = make_camera(torch.float32)
+    data = _Depths(depths, k)
+    alone = torch.stack([data[i] for i in range(len(data))])
+    loader = torch.utils.data.DataLoader(data, batch_size=2, num_workers=2, multiprocessing_context="fork")
+    assert torch.equal(torch.cat(list(loader)), alone)
