@@ -4,8 +4,9 @@ r"""SNE's neighbour sums :math:`A = \sum_i |\delta_i| / r_i` and :math:`S = \sum
 Per neighbour ``i`` (offset ``sigma (du, dv)`` of a pair, ``sigma = +-1``): ``delta = D_i - D_c``, ``d_s = D_c s``
 with ``s = du g_u + dv g_v``, ``m = sigma d_s - w delta`` and ``r^2 = q delta^2 + m^2 = gamma + sigma delta (beta +
 sigma alpha delta)`` with ``alpha = q + w^2``, ``beta = -2 w d_s``, ``gamma = d_s^2``. :func:`_neighbour_terms` is that
-formula, once: the forward of every path (out-of-place while tracing, chunked otherwise) and the backward
-recompute it from it, so the backward differentiates exactly what the forward computed.
+formula, once: the forward of every torch path (out-of-place while tracing, chunked otherwise) and the backward
+recompute it from it, so the backward differentiates exactly what the forward computed. Without autograd on a CPU
+the sums come from :mod:`sne_kornia.normals._sne_fused` instead (one compiled loop, ``r^2`` as the sum of squares).
 """
 
 from __future__ import annotations
