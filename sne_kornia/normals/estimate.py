@@ -226,12 +226,42 @@ def estimate_normals(
         else:
             normals, out_mask = device_tangent(work, camera_matrix, *settings)
     else:
-        inv, valid = inverse_depth(work, input_type, mask)
-        normals, out_mask = normals_from_inverse_depth(
-            inv, valid, camera_matrix, method, kernel, kernel_size, orientation
-        )
+        settings = (input_type, method, kernel, kernel_size, orientation)
+        graph = torch.is_grad_enabled() and (work.requires_grad or camera_matrix.requires_grad)
+        eager = not (_exporting() or torch.compiler.is_compiling())  # first: b is traced while exporting
+        if eager and b > 1 and work.device.type == "cpu" and not graph:
+            # One image at a time: a batch's temporaries are B times larger, and fresh large blocks cost a page
+            # fault per 4 KiB (SNE at 1242x375 batch 8 on a 2-core VM: 152 ms, against 8 x 8.2 for 8 calls).
+            # Every step is per image (the inverse depth is scaled per image), so the numbers are the same.
+            parts = [
+                _inverse_depth_to_normals(
+                    work[i : i + 1],
+                    camera_matrix[i : i + 1] if camera_matrix.shape[0] > 1 else camera_matrix,
+                    None if mask is None else mask[i : i + 1],
+                    *settings,
+                )
+                for i in range(b)
+            ]
+            normals, out_mask = torch.cat([n for n, _ in parts]), torch.cat([m for _, m in parts])
+        else:
+            normals, out_mask = _inverse_depth_to_normals(work, camera_matrix, mask, *settings)
     normals = normals.to(depth.dtype)
     return (normals, out_mask) if return_mask else normals
+
+
+def _inverse_depth_to_normals(
+    work: Tensor,
+    camera_matrix: Tensor,
+    mask: Tensor | None,
+    input_type: str,
+    method: str,
+    kernel: str,
+    kernel_size: int,
+    orientation: str,
+) -> tuple[Tensor, Tensor]:
+    """The flat-layout methods (every one but the CPU and device kernels of ``"tangent"``): normals and mask."""
+    inv, valid = inverse_depth(work, input_type, mask)
+    return normals_from_inverse_depth(inv, valid, camera_matrix, method, kernel, kernel_size, orientation)
 
 
 def _exporting() -> bool:

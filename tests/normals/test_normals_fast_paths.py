@@ -97,3 +97,25 @@ def test_gradcheck_camera_matrix(method: str, bumpy_depth, make_camera) -> None:
     intrinsics = torch.stack([k[0, 0], k[1, 1], k[0, 2], k[1, 2]]).requires_grad_(True)
     assert normals(intrinsics).requires_grad
     assert torch.autograd.gradcheck(normals, (intrinsics,))
+
+
+@pytest.mark.parametrize("method", ["sne", "3f2n-mean", "3f2n-median"])
+def test_cpu_inference_of_a_batch_runs_image_by_image(method: str, bumpy_depth, make_camera) -> None:
+    # Without autograd on a CPU a batch is computed one image at a time (smaller temporaries); each image's own
+    # camera matrix and mask must reach it, and the batched autograd path must agree.
+    depth = bumpy_depth(3, 24, 32, torch.float32, seed=5)
+    mask = torch.rand(3, 1, 24, 32, generator=torch.Generator().manual_seed(2)) > 0.05
+    k = make_camera(torch.float32).expand(3, 3, 3).clone()
+    k[1, 0, 0] *= 1.5
+    k[2, 1, 2] += 3.0
+    with torch.no_grad():
+        batch, valid = estimate_normals(depth, k, method=method, mask=mask, return_mask=True)
+        for i in range(3):
+            one, one_valid = estimate_normals(
+                depth[i : i + 1], k[i : i + 1], method=method, mask=mask[i : i + 1], return_mask=True
+            )
+            assert torch.equal(batch[i : i + 1], one) and torch.equal(valid[i : i + 1], one_valid)
+        shared = estimate_normals(depth, k[:1], method=method, mask=mask)  # one matrix for the whole batch
+        assert torch.equal(shared[0], batch[0]) and not torch.equal(shared[1], batch[1])
+    graph = estimate_normals(depth.clone().requires_grad_(True), k, method=method, mask=mask)
+    torch.testing.assert_close(batch, graph.detach(), rtol=0, atol=1e-5)

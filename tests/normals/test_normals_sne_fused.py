@@ -72,9 +72,9 @@ def test_cpu_inference_runs_the_fused_kernel(monkeypatch, bumpy_depth, make_came
     depth, k = bumpy_depth(2, 24, 32), make_camera()
     with torch.no_grad():
         estimate_normals(depth, k, method="sne", kernel="fd")
-    assert calls == [torch.Size([2, 22 * 32])]
+    assert calls == [torch.Size([1, 22 * 32])] * 2  # a batch runs image by image without autograd
     estimate_normals(depth.requires_grad_(True), k, method="sne", kernel="fd")  # autograd: the torch kernels
-    assert len(calls) == 1
+    assert len(calls) == 2
 
 
 def test_fused_kernel_is_safe_from_threads(bumpy_depth, make_camera) -> None:
