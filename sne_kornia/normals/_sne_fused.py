@@ -1,11 +1,12 @@
 r"""SNE's neighbour sums ``(A, S)`` on the CPU without autograd, in one fused pass compiled by Numba.
 
-The same formula as :func:`sne_kornia.normals._sne_sums._neighbour_terms` (see that module for the symbols), per
-pixel and neighbour, with every temporary in a register: the chunked torch kernel makes about 100 passes over the
-image (11 elementwise ops per neighbour), and on a 2-core CPU that was 3x the default estimator's whole time. Here
-it is one pass, single-threaded (no thread pool: safe to call from several threads, in forked data-loader
-workers and next to torch's own threads). The sums agree with the torch kernels to float round-off (not bit for
-bit: the order of a few roundings differs); the candidates dropped as rounding noise are the same.
+The terms of :func:`sne_kornia.normals._sne_sums._neighbour_terms` (see that module for the symbols), per pixel
+and neighbour, with every temporary in a register: the chunked torch kernel makes about 100 passes over the image
+(11 elementwise ops per neighbour), and on a 2-core CPU that was 3x the default estimator's whole time. Here it is
+one pass, single-threaded (no thread pool: safe to call from several threads, in forked data-loader workers and
+next to torch's own threads). ``r^2`` is written as the sum of squares ``q delta^2 + m^2``, not the torch kernels'
+expanded form, which cancels: the sums agree with theirs to float round-off, not bit for bit (in float32 closer to
+a float64 reference than theirs); the candidates dropped as rounding noise are the same.
 
 Compiled on the first call for each dtype (about a second), then cached beside this file (``cache=True``;
 Numba compiles in memory where that folder is read-only).
