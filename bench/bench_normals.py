@@ -382,13 +382,11 @@ def targets_with_huge_pages(quick: bool) -> str:
     first allocation, so it cannot be switched on in this one."""
     cmd = [sys.executable, __file__, "--targets-only", *(["--quick"] if quick else [])]
     out = subprocess.run(cmd, env={**os.environ, THP: "1"}, capture_output=True, text=True, check=True).stdout
-    with_thp = out.strip()
     return (
         f"The same, in a fresh process with `{THP}=1` (PyTorch's switch for transparent huge pages on its "
-        "allocations of 2 MB or more, where the kernel allows them, `madvise` here): a fresh 1242x375 batch-8 "
-        "output is 45 MB, about 11,000 page faults of 4 KiB per call without it (the C library returns such "
-        "blocks to the system on every free) and about 190 with it. Numbers are unchanged; only the time of "
-        "the first touch of new memory differs.\n\n" + with_thp
+        "allocations of 2 MB or more, where the kernel allows them): a fresh 1242x375 batch-8 output is 45 MB, "
+        "which the C library maps anew on every call, a page fault per 4 KiB without huge pages. Numbers are "
+        "unchanged; only the time of the first touch of new memory differs.\n\n" + out.strip()
     )
 
 
@@ -408,15 +406,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--targets-only", action="store_true", help=argparse.SUPPRESS)  # the huge-page rerun
     args = parser.parse_args(argv)
+    torch.set_num_threads(2)
+    cv2.setNumThreads(2)
     if args.targets_only:
-        torch.set_num_threads(2)
-        cv2.setNumThreads(2)
         print(targets_section(args.quick))
         return 0
     if args.device == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: no CUDA device here (torch.cuda.is_available() is False)")
-    torch.set_num_threads(2)
-    cv2.setNumThreads(2)
     t0 = time.perf_counter()
     reused = _previous_accuracy() if args.reuse_accuracy else None
     if args.reuse_accuracy and reused is None:

@@ -60,13 +60,7 @@ def normals_from_inverse_depth(
     depth_graph = plain or (torch.is_grad_enabled() and inv.requires_grad)
     g_u, g_v = flat_gradient(img, kernel, kernel_size, inplace=not depth_graph)
     inside = F.pad(window_all(valid, pad), (pad, pad)).reshape(b, img.length)
-    fx, fy = k[:, 0, 0].view(-1, 1), k[:, 1, 1].view(-1, 1)
-    u = torch.arange(w, device=inv.device, dtype=inv.dtype).view(1, 1, -1) - k[:, 0, 2].view(-1, 1, 1)
-    v = torch.arange(pad, h - pad, device=inv.device, dtype=inv.dtype).view(1, -1, 1) - k[:, 1, 2].view(-1, 1, 1)
-    n_x, n_y = g_u * fx, g_v * fy
-    q = torch.addcmul(n_x * n_x, n_y, n_y)
-    # w = g . (u - c): also n . ray, since n_x (u - cx) / fx = g_u (u - cx).
-    w_ = torch.addcmul(img.grid(g_u) * u, img.grid(g_v), v).reshape(b, img.length)
+    n_x, n_y, q, w_ = gradient_terms(img, g_u, g_v, k)
     scale = ok = None
     if method == "tangent":
         # The tangent plane's inverse depth D_c + g . (x - x_c) gives n = (n_x, n_y, D_c - w) (see estimate.py).
@@ -93,6 +87,20 @@ def normals_from_inverse_depth(
     finish = _finish_chunked if orientation == "ny_nonpositive" else _finish_float
     finish(img, (n_x, n_y, z, scale, facing, q, ok, inside), orientation, n)
     return n, _mask(inside, img)
+
+
+def gradient_terms(img: Flat, g_u: Tensor, g_v: Tensor, k: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(n_x, n_y, q, w)``, each ``(B, L)``, of the gradient ``(g_u, g_v)`` and the ``(B, 3, 3)`` intrinsics ``k``
+    (in ``img``'s dtype): ``n_x = f_x g_u``, ``n_y = f_y g_v``, ``q = n_x^2 + n_y^2`` and ``w = g . (u - c)``."""
+    fx, fy = k[:, 0, 0].view(-1, 1), k[:, 1, 1].view(-1, 1)
+    u = torch.arange(img.w, device=g_u.device, dtype=g_u.dtype).view(1, 1, -1) - k[:, 0, 2].view(-1, 1, 1)
+    rows = torch.arange(img.pad, img.h - img.pad, device=g_u.device, dtype=g_u.dtype)
+    v = rows.view(1, -1, 1) - k[:, 1, 2].view(-1, 1, 1)
+    n_x, n_y = g_u * fx, g_v * fy
+    q = torch.addcmul(n_x * n_x, n_y, n_y)
+    # w = g . (u - c): also n . ray, since n_x (u - cx) / fx = g_u (u - cx).
+    w = torch.addcmul(img.grid(g_u) * u, img.grid(g_v), v).reshape(img.b, img.length)
+    return n_x, n_y, q, w
 
 
 @torch.no_grad()

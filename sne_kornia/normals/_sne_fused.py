@@ -63,7 +63,6 @@ def fused_sums(img: Flat, g_u: Tensor, g_v: Tensor, q: Tensor, w: Tensor) -> tup
     info = torch.finfo(g_u.dtype)
     consts = np.array([NOISE_ULPS * info.eps, info.tiny, 1.0 - info.eps / 2, 1.0, 0.0], dtype=info.dtype)
     acc_a, acc_s = torch.empty_like(g_u), torch.empty_like(g_u)
-    arrays = (t.detach().contiguous().numpy() for t in (img.data, g_u, g_v, q, w))
-    data, gu, gv, qq, ww = arrays
+    data, gu, gv, qq, ww = (t.detach().contiguous().numpy() for t in (img.data, g_u, g_v, q, w))
     _sums_kernel(data, img.base, img.w, gu, gv, qq, ww, consts, acc_a.numpy(), acc_s.numpy())
     return acc_a, acc_s

@@ -20,14 +20,10 @@ from sne_kornia.normals.kernels import flat_gradient
 def _sums_inputs(depth: torch.Tensor, k: torch.Tensor) -> tuple:
     """``(img, g_u, g_v, q, w)`` as :func:`~sne_kornia.normals._methods.normals_from_inverse_depth` builds them."""
     inv, _ = _methods.inverse_depth(depth, "depth", None)
-    b, _, h, w = inv.shape
     img = flat.Flat(inv, 1)
     g_u, g_v = flat_gradient(img, "fd", 3, inplace=True)
-    u = torch.arange(w, dtype=inv.dtype).view(1, 1, -1) - k[0, 2]
-    v = torch.arange(1, h - 1, dtype=inv.dtype).view(1, -1, 1) - k[1, 2]
-    q = (g_u * k[0, 0]) ** 2 + (g_v * k[1, 1]) ** 2
-    w_ = (img.grid(g_u) * u + img.grid(g_v) * v).reshape(b, img.length)
-    return img, g_u, g_v, q, w_
+    _, _, q, w = _methods.gradient_terms(img, g_u, g_v, k.expand(inv.shape[0], 3, 3))
+    return img, g_u, g_v, q, w
 
 
 def _depth_with_degenerate_patches(dtype: torch.dtype, bumpy_depth) -> torch.Tensor:
