@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from sne_kornia.normals import _pages as pages
 from sne_kornia.normals._device import INVERSE_DEPTH_FLOOR, scale_inverse_depth, valid_depth
 from sne_kornia.normals._flat import Flat, window_all
 from sne_kornia.normals.kernels import EDGE_AWARE_RELATIVE, flat_gradient
@@ -64,7 +65,7 @@ def _per_image(depth: Tensor, camera_matrix: Tensor, settings: tuple) -> tuple[T
         n, out_mask, _ = _forward(depth, camera_matrix, *settings, save=False)
         return n, out_mask
     mask = settings[0]
-    n = torch.empty(b, 3, h, w, dtype=depth.dtype)
+    n = pages.empty(b, 3, h, w, dtype=depth.dtype)
     out_mask = torch.empty(b, 1, h, w, dtype=torch.bool)
     for i in range(b):
         k = camera_matrix[min(i, camera_matrix.shape[0] - 1)][None]
@@ -123,7 +124,7 @@ def _forward(
     g_u = g_v = None
     if not edge_aware:
         g_u, g_v = flat_gradient(img, kernel, kernel_size, inplace=True)
-    n = torch.empty(b, 3, h, w, dtype=depth.dtype) if out is None else out
+    n = pages.empty(b, 3, h, w, dtype=depth.dtype) if out is None else out
     n[:, :, :pad].zero_()
     n[:, :, h - pad :].zero_()
     rows = min(img.rows, max(1, -(-_CHUNK // (b * w))))
