@@ -5,8 +5,9 @@ with the method, the formulas and every convention). Around them:
 
 - :mod:`~sne_kornia.normals.checks`: the input checks;
 - :mod:`~sne_kornia.normals.kernels`: the inverse-depth derivative kernels (``"edge_aware"``, ``"fd"``, ...);
-- ``_tangent``, ``_device``: the default method's CPU kernel (chunked, with a hand-written backward) and its
-  whole-image path for GPUs and ``torch.compile``;
+- ``_tangent``, ``_tangent_fused``, ``_device``: the default method's CPU kernel (chunked), its hand-written
+  backward (compiled by Numba) and its whole-image path for GPUs and ``torch.compile``;
+- ``_pages``: large fresh CPU outputs on transparent huge pages;
 - ``_flat``, ``_methods``, ``_sne_sums``, ``_sne_fused``: the kernels of the other methods (flat layout, the four
   methods, SNE's sums and their hand-written backward, the sums' fused CPU kernel);
 - :mod:`~sne_kornia.normals.official`: the SNE-RoadSeg authors' implementation, quirks included;

@@ -1,5 +1,6 @@
 r"""The CPU kernel of the default estimator: ``"tangent"`` normals in cache-sized chunks of rows, and with the
-``"edge_aware"`` kernel a hand-written backward in the same chunks (:class:`_TangentEdgeAware`).
+``"edge_aware"`` kernel a hand-written backward (:class:`_TangentEdgeAware`), one pass compiled by Numba
+(:mod:`sne_kornia.normals._tangent_fused`).
 
 The whole estimate after the inverse depth (the ``"edge_aware"`` gradient, the tangent-plane
 normal, its normalisation and the mask) runs chunk by chunk, each chunk's temporaries staying in the CPU's cache
@@ -75,7 +76,7 @@ def _per_image(depth: Tensor, camera_matrix: Tensor, settings: tuple) -> tuple[T
 
 
 class _TangentEdgeAware(torch.autograd.Function):
-    """The chunked forward, and its backward in chunks (once differentiable; the camera matrix gets no gradient:
+    """The chunked forward, and its compiled backward (once differentiable; the camera matrix gets no gradient:
     the caller takes the device path when it needs one)."""
 
     @staticmethod
@@ -180,7 +181,8 @@ def _constants(camera_matrix: Tensor, dtype: torch.dtype, h: int, w: int, half: 
 
 @torch.no_grad()
 def _backward(depth: Tensor, n: Tensor, grad_n: Tensor, saved: dict) -> Tensor:
-    r"""d loss / d depth of the ``"edge_aware"`` tangent normals, in the forward's chunks.
+    r"""d loss / d depth of the ``"edge_aware"`` tangent normals, in one compiled pass
+    (:mod:`sne_kornia.normals._tangent_fused`).
 
     With ``v = (a_x G_u, a_y G_v, x_c - G_u U - G_v V)`` (the doubled gradient ``G`` against the halved constants)
     and ``n = v / |v|``: ``dv = (dn - n (n . dn)) / |v|`` (0 outside the window, where ``|v|`` was made inf),
@@ -188,41 +190,11 @@ def _backward(depth: Tensor, n: Tensor, grad_n: Tensor, saved: dict) -> Tensor:
     ``b = x(p) - x(p - s)`` passes ``(1 + k) dG`` to ``x(p + s)``, ``-2 k dG`` to ``x(p)`` and ``-(1 - k) dG`` to
     ``x(p - s)``; and ``x = sign Z_min / Z`` (the scale a constant) gives ``dZ = -dx x / Z`` (disparity: ``+``).
     """
-    img, rows = saved["img"], saved["rows"]
-    b, h, w, pad = img.b, img.h, img.w, img.pad
-    fx, fy, u, v_all = _constants(saved["camera_matrix"], depth.dtype, h, w, 0.5)
-    g_data = torch.zeros_like(img.data)
-    base = img.base
-    buf = torch.empty(6, b, rows * w, dtype=depth.dtype)
-    for r0 in range(0, img.rows, rows):
-        r1 = min(r0 + rows, img.rows)
-        lo, hi = r0 * w, r1 * w
-        m = hi - lo
-        grid = (b, r1 - r0, w)
-        nc = [n[:, c, pad + r0 : pad + r1].reshape(b, m) for c in range(3)]
-        gc = [grad_n[:, c, pad + r0 : pad + r1].reshape(b, m) for c in range(3)]
-        norm = saved["norm"][:, lo:hi]
-        dot, dv_x, dv_y, dv_z, dg, kg = (buf[i, :, :m] for i in range(6))
-        torch.mul(nc[0], gc[0], out=dot).addcmul_(nc[1], gc[1]).addcmul_(nc[2], gc[2])
-        for dv, nn, gg in ((dv_x, nc[0], gc[0]), (dv_y, nc[1], gc[1]), (dv_z, nc[2], gc[2])):
-            torch.addcmul(gg, nn, dot, value=-1.0, out=dv).div_(norm)
-        g_data[:, base + lo : base + hi].add_(dv_z)
-        for dv_a, a, coord, k, step in (
-            (dv_x, fx, u, saved["k_u"][:, lo:hi], 1),
-            (dv_y, fy, v_all[:, pad + r0 : pad + r1, None], saved["k_v"][:, lo:hi], w),
-        ):
-            torch.mul(dv_a, a, out=dg)
-            dg.view(grid).addcmul_(dv_z.view(grid), coord, value=-1.0)
-            torch.mul(k, dg, out=kg)
-            g_data[:, base + lo + step : base + hi + step].add_(dg).add_(kg)
-            g_data[:, base + lo - step : base + hi - step].sub_(dg).add_(kg)
-            g_data[:, base + lo : base + hi].sub_(kg, alpha=2.0)
-    g_x = g_data[:, pad : pad + h * w].view(b, 1, h, w)
-    x = img.image()
-    # dx / dZ = -x / Z (depth) or x / d (disparity), 0 where invalid or where the floor clamped x.
-    live = saved["valid"] & (x.abs() > INVERSE_DEPTH_FLOOR)
-    factor = torch.where(live, x / torch.where(live, depth.detach(), 1.0), 0.0)
-    return g_x * factor if saved["input_type"] == "disparity" else -(g_x * factor)
+    from sne_kornia.normals._tangent_fused import fused_backward  # imports Numba: only once a gradient is asked
+
+    img = saved["img"]
+    constants = _constants(saved["camera_matrix"], depth.dtype, img.h, img.w, 0.5)
+    return fused_backward(n, grad_n, saved, constants, depth, INVERSE_DEPTH_FLOOR)
 
 
 def _axis_views(buf: Tensor, m: int, step: int) -> tuple[Tensor, ...]:

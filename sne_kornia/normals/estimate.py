@@ -62,12 +62,14 @@ Conventions (all methods, ``official=False``):
 - SNE and the 3F2N mean take no candidate from a neighbour whose inverse-depth difference is at rounding level (at most
   ``NOISE_ULPS = 16`` units of rounding of the pixel's value): it is a ratio of two rounding errors, not a slope.
 - Implementation (where to look): the checks are :mod:`sne_kornia.normals.checks`. ``"tangent"`` (the default)
-  has two implementations: on the CPU without autograd, :mod:`sne_kornia.normals._tangent` runs the whole
-  estimate in cache-sized chunks of rows with float ops only (the work is memory-bound); on other devices, with
-  autograd and under ``torch.compile``, :mod:`sne_kornia.normals._device` computes it in 39 whole-image operator
-  calls at any batch size (40 with the input checks: the camera matrix is checked on the host after one copy). The
-  other methods work on a flat row-major array (:mod:`sne_kornia.normals._flat`), so
-  every neighbour is a contiguous shifted view; the gradient is :func:`sne_kornia.normals.kernels.flat_gradient`,
+  has two implementations: on the CPU, :mod:`sne_kornia.normals._tangent` runs the whole estimate in cache-sized
+  chunks of rows with float ops only (the work is memory-bound), without autograd or with a gradient w.r.t. the
+  depth and the ``"edge_aware"`` kernel (its backward one pass compiled by Numba,
+  :mod:`sne_kornia.normals._tangent_fused`); on other devices, for other gradients and under ``torch.compile``,
+  :mod:`sne_kornia.normals._device` computes it in 39 whole-image operator calls at any batch size (40 with the
+  input checks: the camera matrix is checked on the host after one copy). The other methods work on a flat
+  row-major array (:mod:`sne_kornia.normals._flat`), so every neighbour is a contiguous shifted view; the gradient
+  is :func:`sne_kornia.normals.kernels.flat_gradient`,
   the methods and the orientation :mod:`sne_kornia.normals._methods`, SNE's neighbour sums
   :mod:`sne_kornia.normals._sne_sums`. Without autograd SNE's sums run on the CPU in one fused pass compiled by
   Numba (:mod:`sne_kornia.normals._sne_fused`; about 4x the chunked torch kernel's speed, compiled on the first call);
