@@ -178,10 +178,15 @@ def _differentiable(
     method: str = "sne", kernel: str = "fd"
 ) -> Callable[[torch.Tensor, torch.Tensor], Callable[[], object]]:
     def make(depth: torch.Tensor, K: torch.Tensor) -> Callable[[], object]:
+        # A fixed linear loss: |n|^2 would have a zero gradient (n is a unit vector), and its backward allocates
+        # three normal-sized temporaries of its own.
+        b, _, h, w = depth.shape
+        weights = torch.randn(b, 3, h, w, generator=torch.Generator().manual_seed(0), dtype=depth.dtype)
+
         def step() -> None:
             d = depth.detach().requires_grad_(True)
             n = estimate_normals(d, K, method=method, kernel=kernel)
-            n.square().sum().backward()
+            (n * weights).sum().backward()
 
         return step
 
