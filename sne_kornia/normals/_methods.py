@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from sne_kornia.normals import _pages as pages
 from sne_kornia.normals._device import scale_inverse_depth, valid_depth
 from sne_kornia.normals._flat import (
     NO_BUFFERS,
@@ -43,7 +44,9 @@ def inverse_depth(depth: Tensor, input_type: str, mask: Tensor | None) -> tuple[
     valid = valid_depth(depth, input_type)
     if mask is not None:
         valid = valid & mask
-    return scale_inverse_depth(depth, valid, input_type, (-2, -1), 1.0), valid
+    graph = is_tracing() or (torch.is_grad_enabled() and depth.requires_grad)
+    out = None if graph else torch.empty_like(depth, memory_format=torch.contiguous_format)  # one block, not three
+    return scale_inverse_depth(depth, valid, input_type, (-2, -1), 1.0, out=out), valid
 
 
 def normals_from_inverse_depth(
@@ -97,10 +100,14 @@ def gradient_terms(img: Flat, g_u: Tensor, g_v: Tensor, k: Tensor) -> tuple[Tens
     rows = torch.arange(img.pad, img.h - img.pad, device=g_u.device, dtype=g_u.dtype)
     v = rows.view(1, -1, 1) - k[:, 1, 2].view(-1, 1, 1)
     n_x, n_y = g_u * fx, g_v * fy
-    q = torch.addcmul(n_x * n_x, n_y, n_y)
     # w = g . (u - c): also n . ray, since n_x (u - cx) / fx = g_u (u - cx).
-    w = torch.addcmul(img.grid(g_u) * u, img.grid(g_v), v).reshape(img.b, img.length)
-    return n_x, n_y, q, w
+    if is_tracing():  # exporters take out-of-place ops
+        q = torch.addcmul(n_x * n_x, n_y, n_y)
+        w = torch.addcmul(img.grid(g_u) * u, img.grid(g_v), v)
+    else:  # the same numbers, into the products' fresh results (autograd saves the factors, not the products)
+        q = torch.mul(n_x, n_x).addcmul_(n_y, n_y)
+        w = torch.mul(img.grid(g_u), u).addcmul_(img.grid(g_v), v)
+    return n_x, n_y, q, w.reshape(img.b, img.length)
 
 
 @torch.no_grad()
@@ -155,7 +162,10 @@ def _finish_chunked(img: Flat, per_pixel: tuple[Tensor | None, ...], orientation
 
 def _output(b: int, h: int, w: int, pad: int, like: Tensor) -> Tensor:
     """The ``(B, 3, H, W)`` output with its border rows zeroed (the chunked paths write the body rows)."""
-    n = torch.empty(b, 3, h, w, dtype=like.dtype, device=like.device)
+    if like.device.type == "cpu":
+        n = pages.empty(b, 3, h, w, dtype=like.dtype)
+    else:
+        n = torch.empty(b, 3, h, w, dtype=like.dtype, device=like.device)
     n[:, :, :pad].zero_()
     n[:, :, h - pad :].zero_()
     return n

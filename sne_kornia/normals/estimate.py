@@ -85,6 +85,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from sne_kornia.normals import _pages as pages
 from sne_kornia.normals._device import device_tangent
 from sne_kornia.normals._methods import inverse_depth, normals_from_inverse_depth
 from sne_kornia.normals._tangent import tangent_cpu
@@ -244,7 +245,10 @@ def estimate_normals(
                 )
                 for i in range(b)
             ]
-            normals, out_mask = torch.cat([n for n, _ in parts]), torch.cat([m for _, m in parts])
+            normals = pages.empty(b, 3, h, w, dtype=work.dtype)
+            for i, (n, _) in enumerate(parts):
+                normals[i : i + 1].copy_(n)
+            out_mask = torch.cat([m for _, m in parts])
         else:
             normals, out_mask = _inverse_depth_to_normals(work, camera_matrix, mask, *settings)
     normals = normals.to(depth.dtype)

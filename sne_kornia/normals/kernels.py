@@ -276,7 +276,10 @@ def flat_gradient(img: Flat, kernel: str, kernel_size: int, inplace: bool) -> tu
         for j in range(1, h + 1):
             ahead, behind = reach + j * step_d, reach - j * step_d
             diff = src[:, ahead : ahead + length] - src[:, behind : behind + length]
-            out = diff * deriv[h + j] if out is None else torch.add(out, diff, alpha=deriv[h + j])
+            if out is None:  # in place without autograd: the same numbers, one image-sized block fewer
+                out = diff.mul_(deriv[h + j]) if inplace else diff * deriv[h + j]
+            else:
+                out = out.add_(diff, alpha=deriv[h + j]) if inplace else torch.add(out, diff, alpha=deriv[h + j])
         assert out is not None
         return out
 
