@@ -11,8 +11,8 @@ available), at 1242x375 (KITTI) and 640x480, batch 1 and 8: the no-grad inferenc
 
 Targets (#13), timed interleaved so that the machine's load hits both sides alike: the default estimator against
 OpenCV CROSS_PRODUCT at 1242x375, batch 8 against 8 x batch 1, forward + backward against inference, the paper's
-SNE against the default; each as the median of the per-round ratios, then once more in a fresh process with
-PyTorch's ``THP_MEM_ALLOC_ENABLE=1`` (huge pages for large tensors: fewer page faults). ``--device cuda``:
+SNE against the default; each pair alone in a fresh process, as the median of the per-round ratios, then once
+more with PyTorch's ``THP_MEM_ALLOC_ENABLE=1`` (huge pages for large tensors: fewer page faults). ``--device cuda``:
 frames/s of the default estimator on the GPU at 640x480, batch 1 and 64 (eager, and the device path under
 ``torch.compile``), next to 3F2N's published 21 kHz.
 
@@ -23,6 +23,7 @@ docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import subprocess
@@ -49,6 +50,7 @@ from _normal_estimators import (  # noqa: E402
 from _report import write_section  # noqa: E402
 
 from sne_kornia import io  # noqa: E402
+from sne_kornia.normals import _pages as pages  # noqa: E402
 from sne_kornia.normals import scenes  # noqa: E402
 from sne_kornia.normals.estimate import DEFAULT_KERNEL, DEFAULT_METHOD, METHODS, estimate_normals  # noqa: E402
 from sne_kornia.normals.kernels import valid_kernel_pairs  # noqa: E402
@@ -265,51 +267,96 @@ def speed_section(quick: bool) -> str:
     return note + "\n\n" + header + "\n" + "\n".join(rows)
 
 
-def targets_section(quick: bool) -> str:
-    """The #13 CPU targets as ratios of interleaved timings (one round = every case once, in turn)."""
+def _reused_output(step: Callable[[], object]) -> Callable[[], object]:
+    """``step`` with the default estimator's output buffer kept from call to call (a diagnostic: what batch 8
+    costs without the page faults and zeroing of 45 MB of fresh memory; the values stay correct, each call
+    overwrites the whole buffer)."""
+    kept: dict[tuple, torch.Tensor] = {}
+    fresh = pages.empty
+
+    def reuse(*shape: int, dtype: torch.dtype) -> torch.Tensor:
+        key = (*shape, dtype)
+        if key not in kept:
+            kept[key] = fresh(*shape, dtype=dtype)
+        return kept[key]
+
+    def run() -> object:
+        pages.empty = reuse
+        try:
+            return step()
+        finally:
+            pages.empty = fresh
+
+    return run
+
+
+#: The #13 CPU targets: (row, numerator case, denominator case, denominator factor, target). Each row's two cases
+#: are timed in a process of their own: in one process the C library's heap carries over from case to case (which
+#: blocks it keeps, which it returns), and an unrelated case (OpenCV at batch 8: 25,000 page faults a call) moved
+#: page faults into the others, several ms at a time.
+TARGETS = (
+    ("default inference / OpenCV CROSS_PRODUCT, batch 1", "default b1", "OpenCV b1", 1, "<= 1"),
+    ("default inference / OpenCV CROSS_PRODUCT, batch 8", "default b8", "OpenCV b8", 1, "<= 1"),
+    ("default batch 8 / (8 x batch 1)", "default b8", "default b1", 8, "<= 1 (linear or better)"),
+    ("default forward + backward / inference, batch 1", "default fwd+bwd b1", "default b1", 1, "<= 3"),
+    ("paper's SNE (sne, fd 3) / default, batch 1", "sne fd b1", "default b1", 1, "<= 2"),
+    (
+        "(why) batch 8 with its output reused, not fresh / (8 x batch 1)",
+        "default b8, output reused",
+        "default b1",
+        8,
+        "none: what new memory costs",
+    ),
+)
+
+
+def _target_case(name: str) -> Callable[[], object]:
+    """One timed case of :data:`TARGETS` at 1242x375."""
     depth, K = speed_inputs()["1242x375"]
-    depth8, K8 = depth.expand(8, -1, -1, -1).contiguous(), K.expand(8, -1, -1).contiguous()
-    cross = opencv("CROSS_PRODUCT")
+    if " b8" in name:
+        depth, K = depth.expand(8, -1, -1, -1).contiguous(), K.expand(8, -1, -1).contiguous()
+    if name == "default fwd+bwd b1":
+        return _differentiable(DEFAULT_METHOD, DEFAULT_KERNEL)(depth, K)
+    fn = opencv("CROSS_PRODUCT") if name.startswith("OpenCV") else ours(DEFAULT_METHOD, DEFAULT_KERNEL)
+    fn = ours("sne", "fd") if name.startswith("sne") else fn
 
-    def infer(fn: Estimator, d: torch.Tensor, k: torch.Tensor) -> Callable[[], object]:
-        def step() -> object:
-            with torch.inference_mode():
-                return fn(d, k)
+    def step() -> object:
+        with torch.inference_mode():
+            return fn(depth, K)
 
-        return step
+    return _reused_output(step) if "reused" in name else step
 
-    cases = {
-        "default b1": infer(ours(DEFAULT_METHOD, DEFAULT_KERNEL), depth, K),
-        "OpenCV b1": infer(cross, depth, K),
-        "default b8": infer(ours(DEFAULT_METHOD, DEFAULT_KERNEL), depth8, K8),
-        "OpenCV b8": infer(cross, depth8, K8),
-        "default fwd+bwd b1": _differentiable(DEFAULT_METHOD, DEFAULT_KERNEL)(depth, K),
-        "sne fd b1": infer(ours("sne", "fd"), depth, K),
-    }
-    rounds = 5 if quick else 25
-    times: dict[str, list[float]] = {name: [] for name in cases}
-    load_before = os.getloadavg()[0]
+
+def time_pair(index: int, quick: bool) -> dict[str, list[float]]:
+    """ms per call of both cases of ``TARGETS[index]``, interleaved (one round = each case once, in turn)."""
+    _, num, den, _, _ = TARGETS[index]
+    cases = {num: _target_case(num), den: _target_case(den)}
     for step in cases.values():
         step()
-    for _ in range(rounds):
+    times: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(5 if quick else 25):
         for name, step in cases.items():
             t0 = time.perf_counter()
             step()
             times[name].append(1000 * (time.perf_counter() - t0))
+    return times
 
-    def ratio(num: str, den: str, scale: float = 1.0) -> float:
-        return statistics.median(a / (scale * b) for a, b in zip(times[num], times[den]))
 
-    rows = [
-        ("default inference / OpenCV CROSS_PRODUCT, batch 1", ratio("default b1", "OpenCV b1"), "<= 1"),
-        ("default inference / OpenCV CROSS_PRODUCT, batch 8", ratio("default b8", "OpenCV b8"), "<= 1"),
-        ("default batch 8 / (8 x batch 1)", ratio("default b8", "default b1", 8.0), "<= 1 (linear or better)"),
-        ("default forward + backward / inference, batch 1", ratio("default fwd+bwd b1", "default b1"), "<= 3"),
-        ("paper's SNE (sne, fd 3) / default, batch 1", ratio("sne fd b1", "default b1"), "<= 2"),
-    ]
-    table = ["| ratio (1242x375, CPU) | measured | target |", "|---|---:|---|"]
-    table += [f"| {name} | {value:.2f} | {target} |" for name, value, target in rows]
-    medians = ", ".join(f"{name} {statistics.median(t):.1f}" for name, t in times.items())
+def targets_section(quick: bool, env: dict[str, str] | None = None) -> str:
+    """The #13 CPU targets as medians of per-round ratios, each row from a fresh process (``env`` added to its
+    environment)."""
+    load_before = os.getloadavg()[0]
+    table = ["| ratio (1242x375, CPU) | measured | target | median ms per call (numerator / denominator) |"]
+    table.append("|---|---:|---|---|")
+    rounds = 0
+    for i, (row, num, den, factor, target) in enumerate(TARGETS):
+        cmd = [sys.executable, __file__, "--target-pair", str(i), *(["--quick"] if quick else [])]
+        child = subprocess.run(cmd, env={**os.environ, **(env or {})}, capture_output=True, text=True, check=True)
+        times = json.loads(child.stdout.strip().splitlines()[-1])
+        rounds = len(times[num])
+        value = statistics.median(a / (factor * b) for a, b in zip(times[num], times[den]))
+        ms = f"{statistics.median(times[num]):.1f} / {statistics.median(times[den]):.1f}"
+        table.append(f"| {row} | {value:.2f} | {target} | {ms} |")
     load_after, cores = os.getloadavg()[0], os.cpu_count() or 1
     load = (
         "above the core count other work shared the CPU, and the ratios are the figures to read"
@@ -317,11 +364,11 @@ def targets_section(quick: bool) -> str:
         else "not above the core count: no other work competed for the CPU"
     )
     return (
-        f"Median of the per-round ratios over {rounds} interleaved rounds (every case once per round, in turn), "
-        f"torch threads = {torch.get_num_threads()}, OpenCV threads = {cv2.getNumThreads()}. Median ms: {medians}. "
-        f"Load average (1 min) at the start / end: {load_before:.1f} / {load_after:.1f} on {cores} cores: {load}. "
-        "Accuracy of the same estimators: the tables above (default 0.019 / 1.00 deg against CROSS_PRODUCT "
-        "0.076 / 1.86 on the analytic scenes / 3F2N frame).\n\n" + "\n".join(table)
+        f"Each row: its two cases alone in a fresh process, {rounds} interleaved rounds (each case once per round, "
+        f"in turn), the median of the per-round ratios; torch threads = {torch.get_num_threads()}, OpenCV threads "
+        f"= {cv2.getNumThreads()}. Load average (1 min) at the start / end: {load_before:.1f} / {load_after:.1f} on "
+        f"{cores} cores: {load}. Accuracy of the same estimators: the tables above (default 0.019 / 1.00 deg "
+        "against CROSS_PRODUCT 0.076 / 1.86 on the analytic scenes / 3F2N frame).\n\n" + "\n".join(table)
     )
 
 
@@ -383,15 +430,16 @@ THP = "THP_MEM_ALLOC_ENABLE"
 
 
 def targets_with_huge_pages(quick: bool) -> str:
-    """:func:`targets_section` in a fresh process with ``THP_MEM_ALLOC_ENABLE=1``: PyTorch reads it once, at its
+    """:func:`targets_section` with ``THP_MEM_ALLOC_ENABLE=1`` in its processes: PyTorch reads it once, at its
     first allocation, so it cannot be switched on in this one."""
-    cmd = [sys.executable, __file__, "--targets-only", *(["--quick"] if quick else [])]
-    out = subprocess.run(cmd, env={**os.environ, THP: "1"}, capture_output=True, text=True, check=True).stdout
     return (
-        f"The same, in a fresh process with `{THP}=1` (PyTorch's switch for transparent huge pages on its "
-        "allocations of 2 MB or more, where the kernel allows them): a fresh 1242x375 batch-8 output is 45 MB, "
-        "which the C library maps anew on every call, a page fault per 4 KiB without huge pages. Numbers are "
-        "unchanged; only the time of the first touch of new memory differs.\n\n" + out.strip()
+        f"The same, in processes with `{THP}=1` (PyTorch's switch for transparent huge pages on its "
+        "allocations of 2 MB or more, where the kernel allows them). A fresh 1242x375 batch-8 output is 45 MB, "
+        "which the C library maps anew on every call, a page fault per 4 KiB without huge pages; the default "
+        "estimator asks for huge pages for its own outputs of 4 MiB or more in both runs "
+        "(`sne_kornia.normals._pages`), this switch covers every large tensor, temporaries and gradients "
+        "included. Numbers are unchanged; only the time of the first touch of new memory differs.\n\n"
+        + targets_section(quick, {THP: "1"})
     )
 
 
@@ -409,12 +457,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--device", choices=("cpu", "cuda"), default="cpu", help="cuda: also the GPU frames/s (needs a CUDA device)"
     )
-    parser.add_argument("--targets-only", action="store_true", help=argparse.SUPPRESS)  # the huge-page rerun
+    parser.add_argument("--target-pair", type=int, help=argparse.SUPPRESS)  # one row of TARGETS, in a child
     args = parser.parse_args(argv)
     torch.set_num_threads(2)
     cv2.setNumThreads(2)
-    if args.targets_only:
-        print(targets_section(args.quick))
+    if args.target_pair is not None:
+        print(json.dumps(time_pair(args.target_pair, args.quick)))
         return 0
     if args.device == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: no CUDA device here (torch.cuda.is_available() is False)")
