@@ -132,7 +132,7 @@ def _forward(
     buf = torch.empty(8, b, rows * w + w, dtype=depth.dtype)
     saved = None
     if save:
-        saved = dict(img=img, valid=valid, input_type=input_type, rows=rows, sign=sign, camera_matrix=camera_matrix)
+        saved = dict(img=img, valid=valid, input_type=input_type, camera_matrix=camera_matrix)
         saved.update(k_u=torch.empty_like(keep), k_v=torch.empty_like(keep), norm=torch.empty_like(keep))
     data, base = img.data, img.base
     views: dict[int, tuple] = {}  # the scratch views of a chunk width (two widths: the chunk's, and the last)

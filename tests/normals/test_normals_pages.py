@@ -35,6 +35,7 @@ def fresh_advice(monkeypatch):
     """Clear the cached libc lookup before and after (it reads the environment once)."""
     pages._madvise.cache_clear()
     yield monkeypatch
+    monkeypatch.undo()  # first: a test may have replaced the cached function itself
     pages._madvise.cache_clear()
 
 
@@ -56,11 +57,24 @@ def test_a_large_block_is_advised_onto_huge_pages(fresh_advice) -> None:
 
 @pytest.mark.skipif(not _MADVISE_MODE, reason="needs Linux with transparent huge pages in 'madvise' mode")
 def test_the_advice_can_be_turned_off(fresh_advice) -> None:
+    # (The mapping's flags cannot show it: a block may come from a part of the heap that an earlier block advised.)
+    assert pages._madvise() is not None
     fresh_advice.setenv("SNE_KORNIA_MADVISE_HUGEPAGE", "0")
+    pages._madvise.cache_clear()
     assert pages._madvise() is None
-    out = pages.empty(64 << 20 >> 2, dtype=torch.float32)
-    inside = -(-out.data_ptr() // pages.HUGE_PAGE) * pages.HUGE_PAGE
-    assert "hg" not in _vm_flags(inside)
+    assert pages.empty(64 << 20 >> 2, dtype=torch.float32).numel() == 64 << 20 >> 2
+
+
+def test_the_advised_range_is_the_whole_huge_pages_inside_the_block(fresh_advice) -> None:
+    calls: list[tuple[int, int, int]] = []
+    fresh_advice.setattr(pages, "_madvise", lambda: lambda a, n, advice: calls.append((a, n, advice)) or 0)
+    small = pages.empty(pages.THRESHOLD // 4 - 1, dtype=torch.float32)  # one float under the threshold
+    assert calls == [] and small.numel() == pages.THRESHOLD // 4 - 1
+    out = pages.empty(3, 1 << 20, dtype=torch.float32)  # 12 MiB
+    ((start, length, advice),) = calls
+    lo, hi = out.data_ptr(), out.data_ptr() + out.numel() * 4
+    assert advice == pages._MADV_HUGEPAGE and start % pages.HUGE_PAGE == 0 and length % pages.HUGE_PAGE == 0
+    assert lo <= start < lo + pages.HUGE_PAGE and hi - pages.HUGE_PAGE < start + length <= hi
 
 
 def test_no_advice_where_the_kernel_mode_is_not_madvise(fresh_advice, tmp_path) -> None:
