@@ -3,12 +3,14 @@
 A fresh block above glibc's mmap threshold comes from the kernel zeroed, one page fault per 4 KiB on first touch:
 a 1242x375 batch-8 normal map (45 MB) costs about 11,000 faults, 20 ms of a 70 ms call on a 2-core VM. With
 ``madvise(MADV_HUGEPAGE)`` on the block before it is written, the kernel maps 2 MiB pages instead (about 700
-faults, 4 ms). PyTorch does the same for all its tensors only with ``THP_MEM_ALLOC_ENABLE=1`` set before it starts,
-which a library cannot set for its user. The advice changes where the memory comes from, never its values.
+faults: allocating and filling it took 4.5 ms instead of 21.5). PyTorch does the same for all its tensors only
+with ``THP_MEM_ALLOC_ENABLE=1`` set before it starts, which a library cannot set for its user. The advice changes
+where the memory comes from, never its values.
 
-It applies only where the kernel's THP mode is ``madvise`` (with ``always`` every block gets huge pages anyway,
-with ``never`` none can). ``SNE_KORNIA_MADVISE_HUGEPAGE=0`` turns it off, as ``NUMPY_MADVISE_HUGEPAGE=0`` does for
-NumPy.
+The advice belongs to the address range, not to the tensor: where a block came from the C library's heap, later
+blocks in that range get huge pages too (as with NumPy's advice). It applies only where the kernel's THP mode is
+``madvise`` (with ``always`` every block gets huge pages anyway, with ``never`` none can).
+``SNE_KORNIA_MADVISE_HUGEPAGE=0`` turns it off, as ``NUMPY_MADVISE_HUGEPAGE=0`` does for NumPy.
 """
 
 from __future__ import annotations
