@@ -1,10 +1,12 @@
-"""Fixtures of the normal-estimation tests: a pinhole camera, depth maps with known normals, angles between normals.
+"""Fixtures of the normal-estimation tests: a pinhole camera, depth maps with known normals, angles between normals,
+a runner of concurrent calls.
 
 The factories are fixtures so that every test file of this folder shares them without importing another file.
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 
 import pytest
@@ -72,6 +74,29 @@ def pixel_rays() -> Callable[[Tensor, int, int], tuple[Tensor, Tensor]]:
 @pytest.fixture
 def plane_depth() -> Callable[..., Tensor]:
     return _plane_depth
+
+
+def _in_threads(work: Callable[[int], Tensor], n: int, repeats: int = 1) -> list[Tensor]:
+    """``[work(0), ..., work(n - 1)]``, each from a thread of its own, all running at once (``repeats`` calls per
+    thread, the last one kept): for kernels that run without the GIL and must not share state."""
+    results: list[Tensor | None] = [None] * n
+
+    def run(i: int) -> None:
+        for _ in range(repeats):
+            results[i] = work(i)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert all(r is not None for r in results), "a thread raised"
+    return results  # type: ignore[return-value]
+
+
+@pytest.fixture
+def in_threads() -> Callable[..., list[Tensor]]:
+    return _in_threads
 
 
 @pytest.fixture

@@ -4,8 +4,6 @@ path)."""
 
 from __future__ import annotations
 
-import threading
-
 import pytest
 import torch
 
@@ -73,23 +71,17 @@ def test_cpu_inference_runs_the_fused_kernel(monkeypatch, bumpy_depth, make_came
     assert len(calls) == 2
 
 
-def test_fused_kernel_is_safe_from_threads(bumpy_depth, make_camera) -> None:
+def test_fused_kernel_is_safe_from_threads(bumpy_depth, make_camera, in_threads) -> None:
     # Numba runs it without the GIL and without a thread pool: concurrent calls must not share state.
     depths = [bumpy_depth(1, 40, 60, torch.float32, seed=i) for i in range(4)]
     k = make_camera(torch.float32)
-    with torch.no_grad():
-        alone = [estimate_normals(d, k, method="sne", kernel="fd") for d in depths]
-        together: list[torch.Tensor | None] = [None] * len(depths)
 
-        def run(i: int) -> None:
-            for _ in range(5):
-                together[i] = estimate_normals(depths[i], k, method="sne", kernel="fd")
+    def sne(i: int) -> torch.Tensor:
+        with torch.no_grad():
+            return estimate_normals(depths[i], k, method="sne", kernel="fd")
 
-        threads = [threading.Thread(target=run, args=(i,)) for i in range(len(depths))]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+    alone = [sne(i) for i in range(len(depths))]
+    together = in_threads(sne, len(depths), repeats=5)
     for a, b in zip(alone, together):
         assert b is not None and torch.equal(a, b)
 

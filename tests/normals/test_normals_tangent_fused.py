@@ -3,8 +3,6 @@ through the device path's ops: float32 and float64, each image's own camera matr
 
 from __future__ import annotations
 
-import threading
-
 import pytest
 import torch
 
@@ -72,19 +70,10 @@ def test_runs_the_compiled_kernel(monkeypatch, bumpy_depth) -> None:
     assert tangent_module._backward.__module__ == tangent_module.__name__
 
 
-def test_threads_get_the_sequential_gradients(bumpy_depth) -> None:
+def test_threads_get_the_sequential_gradients(bumpy_depth, in_threads) -> None:
     depth, k = _depth(bumpy_depth, 2, torch.float32), _cameras(2, torch.float32)
     weights = [torch.randn(2, 3, 26, 33, generator=torch.Generator().manual_seed(s)) for s in range(4)]
     expected = [_grad(depth, k, "cpu", w) for w in weights]
-    got: list[torch.Tensor | None] = [None] * 4
-
-    def work(i: int) -> None:
-        got[i] = _grad(depth, k, "cpu", weights[i])
-
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    got = in_threads(lambda i: _grad(depth, k, "cpu", weights[i]), 4)
     for e, g in zip(expected, got):
         assert g is not None and torch.equal(e, g)
