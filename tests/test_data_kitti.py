@@ -84,6 +84,19 @@ def test_decode_follows_devkit_channels():
         encode_kitti_gt(np.array([[3]]))
 
 
+def test_encode_uint8_table_matches_the_generic_path():
+    # uint8 labels take OpenCV look-up tables; any other dtype the comparisons. Same colours, same refusal.
+    label = np.random.default_rng(0).choice(np.array([0, 1, 255], np.uint8), size=(37, 50))
+    strided = label[::2, 1::3]  # not contiguous
+    for lab in (label, strided):
+        assert np.array_equal(encode_kitti_gt(lab), encode_kitti_gt(lab.astype(np.int64)))
+    assert encode_kitti_gt(np.zeros((0, 4), np.uint8)).shape == (0, 4, 3)
+    bad = label.copy()
+    bad[3, 4], bad[5, 6] = 7, 2
+    with pytest.raises(ValueError, match=r"label values must be 0, 1 or 255, got e.g. \[2, 7\]"):
+        encode_kitti_gt(bad)
+
+
 def test_gt_file_read_in_bgr_is_decoded_right(tree: Path):
     # The file holds magenta road / red valid; reading it as RGB must not swap road and valid.
     gt = read_rgb(tree / "training/gt_image_2/um_road_000000.png")

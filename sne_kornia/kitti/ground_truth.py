@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from sne_kornia.io import PathLike, read_image
@@ -44,22 +45,45 @@ def decode_kitti_gt(gt_rgb: np.ndarray) -> np.ndarray:
     return np.where(valid, road.astype(np.int64), np.int64(IGNORE_INDEX))
 
 
+# The colour of each uint8 label value, and the values that have one (0, 1, IGNORE_INDEX): table look-ups are
+# about 10x cheaper than comparisons and masked writes on a KITTI-size label, which the generator encodes per frame.
+_COLOURS = np.zeros((1, 256, 3), np.uint8)
+_COLOURS[0, 0] = (255, 0, 0)
+_COLOURS[0, 1] = (255, 0, 255)
+_INVALID = np.ones((1, 256), np.uint8)
+_INVALID[0, [0, 1, IGNORE_INDEX]] = 0
+
+
 def encode_kitti_gt(label: np.ndarray) -> np.ndarray:
     """Label ``(H, W)`` in ``{0, 1, 255}`` -> KITTI ground-truth colours ``(H, W, 3)`` uint8 RGB.
 
     Road = magenta ``(255, 0, 255)``, valid non-road = red ``(255, 0, 0)``, ignored = black; the inverse of
     :func:`decode_kitti_gt`.
+
+    Example:
+        >>> encode_kitti_gt(np.array([[1, 0, 255]], np.uint8)).tolist()
+        [[[255, 0, 255], [255, 0, 0], [0, 0, 0]]]
     """
     label = np.asarray(label)
     if label.ndim != 2:
         raise ValueError(f"label must be (H, W), got shape {label.shape}")
+    if label.dtype == np.uint8 and label.size:
+        label = np.ascontiguousarray(label)
+        invalid = cv2.LUT(label, _INVALID)
+        if cv2.countNonZero(invalid):
+            raise _bad_values(label[invalid.view(bool)])
+        return cv2.LUT(cv2.merge([label, label, label]), _COLOURS)
     bad = ~np.isin(label, (0, 1, IGNORE_INDEX))
     if bad.any():
-        raise ValueError(f"label values must be 0, 1 or {IGNORE_INDEX}, got e.g. {np.unique(label[bad])[:5].tolist()}")
+        raise _bad_values(label[bad])
     out = np.zeros(label.shape + (3,), np.uint8)
     out[label != IGNORE_INDEX, 0] = 255
     out[label == 1, 2] = 255
     return out
+
+
+def _bad_values(values: np.ndarray) -> ValueError:
+    return ValueError(f"label values must be 0, 1 or {IGNORE_INDEX}, got e.g. {np.unique(values)[:5].tolist()}")
 
 
 GT_ENCODING = (

@@ -70,6 +70,13 @@ def _tiles(rng: np.random.Generator) -> np.ndarray:
     return cv2.merge([periodic_noise(rng), periodic_noise(rng, beta=3.0), periodic_noise(rng, beta=3.0)])
 
 
+def _channels(x: np.ndarray) -> np.ndarray:
+    """``(H, W)`` -> ``(H, W, 3)``, the same plane three times: a factor of an RGB image. NumPy's broadcasting of
+    an ``(H, W, 1)`` (or ``(3,)``) operand runs its inner loop over 3 elements, several times slower than two
+    operands of one shape (the results are the same, element for element)."""
+    return cv2.merge([x, x, x])
+
+
 def _blend(mask: np.ndarray, lo: float, width: float) -> np.ndarray:
     """A soft threshold: 0 below ``lo``, 1 above ``lo + width``."""
     return np.clip((mask - np.float32(lo)) * np.float32(1.0 / width), 0.0, 1.0)
@@ -101,7 +108,7 @@ def albedo(scene: Scene, hits: Hits, rng: np.random.Generator) -> tuple[np.ndarr
         lo = float(np.quantile(tile[..., 2], 1.0 - mat.patches))
         patch = _blend(fields[..., 2], lo, 0.05) * on_road
         gain *= np.float32(1.0) + np.float32(mat.patch_gain - 1.0) * patch
-    alb *= gain[..., None]
+    alb *= _channels(gain)
 
     s, z = hits.lateral, p[2]
     walk = sem == SemanticClass.SIDEWALK
@@ -225,7 +232,7 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
         wet = np.where(ground, np.float32(lt.wetness), np.float32(0.0))
         if lt.puddles:
             wet *= _blend(fields[..., 1], float(np.quantile(tile[..., 1], 0.5)), 0.4)
-        alb *= (np.float32(1.0) - np.float32(0.5) * wet)[..., None]
+        alb *= _channels(np.float32(1.0) - np.float32(0.5) * wet)
     # Scalar light terms, mixed into RGB by one 3 x k colour matrix (cv2.transform).
     terms = [np.float32(0.6) + np.float32(0.4) * np.maximum(n[1], 0.0), ndotl]
     colours = [lt.ambient, lt.sun_color]
@@ -259,6 +266,7 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
         rows = np.flatnonzero((wet > 0).any(axis=1))
         band = slice(int(rows[0]), int(rows[-1]) + 1) if rows.size else slice(0, 0)
         db, nb, wb, gb = d[:, band], n[:, band], wet[band], ground[band]
+        rgb_band = rgb[band]  # a view: the in-place ops below write into rgb
         inv = 1.0 / np.sqrt((db * db).sum(axis=0))
         if L[1] > 0:
             # Wet asphalt: a tight highlight of the sun (Blinn-Phong, exponent ~60) hiding the road texture.
@@ -266,27 +274,26 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
             nh = (nb[0] * hx + nb[1] * hy + nb[2] * hz) / np.sqrt(hx * hx + hy * hy + hz * hz + 1e-9)
             spec = np.where(gb & (ndotl[band] > 0), np.exp(60.0 * (nh - 1.0)), 0.0).astype(np.float32)
             spec *= wb
-            rgb[band] += cv2.merge([spec * np.float32(c) for c in lt.sun_color])
+            rgb_band += cv2.merge([spec * np.float32(c) for c in lt.sun_color])
         if lt.wetness > 0.3:
             # A wet surface mirrors the sky, most at grazing angles (Schlick's Fresnel term): the far road
             # turns sky-coloured and its texture disappears.
             cos = np.clip(-(nb[0] * db[0] + nb[1] * db[1] + nb[2] * db[2]) * inv, 0.0, 1.0)
             fresnel = np.where(gb, np.float32(0.04) + np.float32(0.96) * (1.0 - cos) ** 5, 0.0)
             fresnel *= np.float32(0.6) * wb
-            rgb[band] *= (1.0 - fresnel)[..., None]
-            rgb[band] += fresnel[..., None] * lt.sky_horizon.astype(np.float32)
+            rgb_band *= _channels(np.float32(1.0) - fresnel)
+            rgb_band += cv2.merge([fresnel * np.float32(c) for c in lt.sky_horizon])
     sky_rgb, glare = _sky_and_glare(scene, d)
-    np.copyto(rgb, sky_rgb, where=sky[..., None])
+    rgb = cv2.copyTo(sky_rgb, sky.view(np.uint8), rgb)
     fog = np.exp(np.float32(-lt.fog_density) * np.where(sky, np.float32(500.0), depth))
     fog_col = (lt.fog_color * (0.3 + 0.7 * min(1.0, float(lt.ambient.mean()) * 1.5))).astype(np.float32)
-    rgb -= fog_col  # rgb * fog + fog_col * (1 - fog), in place
-    rgb *= fog[..., None]
-    rgb += fog_col
+    tint = (*fog_col.tolist(), 0.0)  # OpenCV's per-channel scalar (exact: float32 values)
+    rgb = cv2.add(cv2.multiply(cv2.subtract(rgb, tint), _channels(fog)), tint)  # rgb * fog + fog_col * (1 - fog)
     if glare is not None:
         rgb += glare
 
     if lt.rain > 0:
-        rgb += rain_streaks(cam.size, rng, lt.rain)[..., None]
+        rgb += _channels(rain_streaks(cam.size, rng, lt.rain))
     rgb *= np.float32(lt.exposure)
     rgb = cv2.divide(rgb, rgb * np.float32(0.15) + np.float32(1.0))  # soft shoulder before the clip
     rgb = cv2.sqrt(np.clip(rgb, 0.0, 1.0))  # gamma 2
@@ -294,7 +301,7 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
     grain = (rng.random((h, w), dtype=np.float32) - np.float32(0.5)) * np.float32(lt.noise * np.sqrt(12.0))
     chroma = cv2.resize(rng.standard_normal((h // 4 + 1, w // 4 + 1, 3), dtype=np.float32), (w, h))
     chroma *= np.float32(0.3 * lt.noise)
-    chroma += grain[..., None]
+    chroma += _channels(grain)
     rgb += chroma
     rgb = cv2.GaussianBlur(rgb, (3, 3), 0.6)
     return np.clip(rgb, 0.0, 1.0)
