@@ -20,9 +20,10 @@ import torch
 from kornia.core.check import KORNIA_CHECK_SHAPE
 from torch import Tensor
 
+from sne_kornia.labels import IGNORE_INDEX
+
 __all__ = ["IGNORE_INDEX", "METRIC_NAMES", "ConfusionMatrix", "confusion_matrix", "freespace_metrics"]
 
-IGNORE_INDEX = 255
 #: The paper's five metrics, in the order of its tables.
 METRIC_NAMES: tuple[str, ...] = ("accuracy", "precision", "recall", "fscore", "iou")
 

@@ -346,3 +346,20 @@ def test_shadow_culling_matches_brute_force():
         np.testing.assert_array_equal(fast[cand], brute)
         checked += 1
     assert checked >= 6
+
+
+def test_generating_and_writing_imports_no_torch(tmp_path):
+    # The workers import the generator and the writers only: without torch (about 2 s per process here) and kornia.
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+from sne_kornia.synth.writer import generate_dataset
+generate_dataset({str(tmp_path / "ds")!r}, n=2, n_test=1, size=(48, 160), lidar=True, scan=True, extras=True,
+                 workers=1, progress=False)
+print(",".join(m for m in ("torch", "kornia") if m in sys.modules))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"writing a data set imported {out.stdout.strip()}"
+    assert len(list((tmp_path / "ds" / "training" / "image_2").iterdir())) == 2

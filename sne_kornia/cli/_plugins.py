@@ -22,7 +22,12 @@ ENTRY_POINT_GROUP = "sne_kornia.models"
 
 
 def load_entry_points(group: str = ENTRY_POINT_GROUP) -> list[str]:
-    """:func:`zoo.plugins.load_entry_points`, imported when called."""
+    """:func:`zoo.plugins.load_entry_points`, imported when called, and only when the group has entries: the zoo
+    imports torch (about 2 s), which commands without networks (``synth``) then never load."""
+    from importlib.metadata import entry_points
+
+    if not entry_points(group=group):
+        return []
     from zoo.plugins import load_entry_points as load
 
     return load(group)

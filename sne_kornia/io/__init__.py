@@ -29,6 +29,9 @@ OpenCV is imported on first use of an image reader or writer, so ``import sne_ko
 
 from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING
+
 from .arrays import read_array, write_array
 from .calib import camera_matrix_from_calib, read_camera_matrix, read_kitti_calib, write_kitti_calib
 from .camera import check_camera_matrix
@@ -37,7 +40,11 @@ from .disparity import DISPARITY_U16_SCALE, read_disparity_u16, write_disparity_
 from .files import PathLike
 from .images import read_image, read_rgb, read_single_channel, write_image, write_rgb
 from .normal_maps import read_normals_u16, write_normals_u16
-from .tensors import to_numpy_image, to_tensor_camera_matrix, to_tensor_depth, to_tensor_image
+
+if TYPE_CHECKING:  # loaded on first use (see __getattr__): the rest of io needs neither torch nor kornia
+    from .tensors import to_numpy_image, to_tensor_camera_matrix, to_tensor_depth, to_tensor_image
+
+_TENSORS = ("to_numpy_image", "to_tensor_camera_matrix", "to_tensor_depth", "to_tensor_image")
 
 __all__ = [
     "PathLike",
@@ -69,3 +76,17 @@ __all__ = [
     "DISPARITY_U16_SCALE",
     "DEPTH_U16_MAX_M",
 ]
+
+
+def __getattr__(name: str):
+    if name in _TENSORS:
+        value = getattr(importlib.import_module(f"{__name__}.tensors"), name)
+        globals()[name] = value  # later lookups skip __getattr__
+        return value
+    if name == "tensors":
+        return importlib.import_module(f"{__name__}.tensors")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

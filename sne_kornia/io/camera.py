@@ -14,12 +14,13 @@ matrix came from in the error.
 
 from __future__ import annotations
 
-from typing import Any
+import sys
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from kornia.core.check import KORNIA_CHECK_SHAPE
-from torch import Tensor
+
+if TYPE_CHECKING:
+    from torch import Tensor
 
 __all__ = ["PINHOLE_FORM", "check_camera_matrix", "check_values", "host_values"]
 
@@ -27,8 +28,17 @@ PINHOLE_FORM = "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0"
 _ATOL, _RTOL = 1e-8, 1e-5  # numpy.allclose's defaults
 
 
+def _is_tensor(x: Any) -> bool:
+    # Without torch imported nothing is a tensor: files and NumPy arrays are checked without importing it (the
+    # generator's worker processes never do).
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
 def _is_tracing() -> bool:
     # Value checks need the numbers on the host; a traced / compiled / exported graph has none to look at.
+    import torch
+
     return bool(torch.jit.is_tracing() or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export())
 
 
@@ -38,6 +48,8 @@ def host_values(k: Tensor) -> np.ndarray:
     Checking a few matrices on the host costs one copy (one device synchronisation on a GPU); the same checks as
     tensor ops were some thirty operator calls and five synchronisations per call of the SNE.
     """
+    import torch
+
     return k.detach().to("cpu", torch.float64).numpy()
 
 
@@ -91,7 +103,9 @@ def check_camera_matrix(
         ...
         ValueError: K from k.txt needs fx, fy > 0 (K[0, 0] and K[1, 1]; a zero makes it singular), got [[0.0, ...
     """
-    if isinstance(camera_matrix, Tensor):
+    if _is_tensor(camera_matrix):
+        from kornia.core.check import KORNIA_CHECK_SHAPE
+
         k = camera_matrix
         shape_msg = f"{name} must be a (3, 3), (1, 3, 3) or (B, 3, 3) tensor, a pinhole matrix {PINHOLE_FORM}"
         KORNIA_CHECK_SHAPE(k[None] if k.dim() == 2 else k, ["B", "3", "3"], msg=shape_msg)
@@ -111,7 +125,7 @@ def check_camera_matrix(
             raise ValueError(f"{name} must be 3x3, a pinhole matrix {PINHOLE_FORM}; got shape {k.shape}")
         values = k
     check_values(values, name, zero_skew)
-    return camera_matrix if isinstance(camera_matrix, Tensor) else k
+    return camera_matrix if _is_tensor(camera_matrix) else k
 
 
 def check_values(values: np.ndarray, name: str = "camera_matrix", zero_skew: bool = False) -> None:

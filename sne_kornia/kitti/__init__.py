@@ -17,12 +17,41 @@ are read by :func:`sne_kornia.io.read_kitti_calib`.
 
 from __future__ import annotations
 
-from .bev import INTERPOLATIONS, KITTI_BEV_GRID, BevGrid, BirdsEyeView, road_to_image_homography, to_bev
-from .evaluate import evaluate_kitti
-from .ground_truth import decode_kitti_gt, encode_kitti_gt, find_gt_dir, kitti_gt_masks, read_kitti_gt
-from .metric import KittiRoadMetric, kitti_road_metrics
-from .results import calib_path_for, parse_result_name, read_probability_map, result_files
-from .submission import write_submission
+import importlib
+import importlib.util
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # for type checkers and IDEs; at run time they load on first use (see __getattr__)
+    from .bev import INTERPOLATIONS, KITTI_BEV_GRID, BevGrid, BirdsEyeView, road_to_image_homography, to_bev
+    from .evaluate import evaluate_kitti
+    from .ground_truth import decode_kitti_gt, encode_kitti_gt, find_gt_dir, kitti_gt_masks, read_kitti_gt
+    from .metric import KittiRoadMetric, kitti_road_metrics
+    from .results import calib_path_for, parse_result_name, read_probability_map, result_files
+    from .submission import write_submission
+
+# Loaded on first use: ``ground_truth`` needs only NumPy and OpenCV (the road-scene generator's worker processes
+# import it without torch), the BEV and the metrics need torch.
+_MODULES = {
+    "INTERPOLATIONS": "bev",
+    "KITTI_BEV_GRID": "bev",
+    "BevGrid": "bev",
+    "BirdsEyeView": "bev",
+    "road_to_image_homography": "bev",
+    "to_bev": "bev",
+    "evaluate_kitti": "evaluate",
+    "decode_kitti_gt": "ground_truth",
+    "encode_kitti_gt": "ground_truth",
+    "find_gt_dir": "ground_truth",
+    "kitti_gt_masks": "ground_truth",
+    "read_kitti_gt": "ground_truth",
+    "KittiRoadMetric": "metric",
+    "kitti_road_metrics": "metric",
+    "calib_path_for": "results",
+    "parse_result_name": "results",
+    "read_probability_map": "results",
+    "result_files": "results",
+    "write_submission": "submission",
+}
 
 __all__ = [
     "INTERPOLATIONS",
@@ -45,3 +74,17 @@ __all__ = [
     "to_bev",
     "write_submission",
 ]
+
+
+def __getattr__(name: str):
+    if name in _MODULES:
+        value = getattr(importlib.import_module(f"{__name__}.{_MODULES[name]}"), name)
+        globals()[name] = value  # later lookups skip __getattr__
+        return value
+    if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        return importlib.import_module(f"{__name__}.{name}")  # a submodule, as an eager package would have it
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,7 +1,7 @@
 """KITTI road ground truth (``gt_image_2``): the devkit's colour encoding, in one place.
 
 A pixel is *road* where the BLUE channel is set and *valid* (counted) where the RED channel is set; the rest is
-ignored. As labels: road = 1, valid non-road = 0, ignored = :data:`~sne_kornia.metrics.IGNORE_INDEX` (255); as
+ignored. As labels: road = 1, valid non-road = 0, ignored = :data:`~sne_kornia.labels.IGNORE_INDEX` (255); as
 colours: magenta ``(255, 0, 255)``, red ``(255, 0, 0)`` and black.
 """
 
@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from sne_kornia.io import PathLike, read_image
-from sne_kornia.metrics import IGNORE_INDEX
+from sne_kornia.labels import IGNORE_INDEX
 
 __all__ = ["GT_ENCODING", "kitti_gt_masks", "decode_kitti_gt", "encode_kitti_gt", "read_kitti_gt", "find_gt_dir"]
 

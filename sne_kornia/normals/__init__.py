@@ -25,17 +25,41 @@ Example:
 
 from __future__ import annotations
 
-from sne_kornia.normals.estimate import (
-    DEFAULT_KERNEL,
-    DEFAULT_KERNEL_SIZE,
-    DEFAULT_METHOD,
-    INPUT_TYPES,
-    METHODS,
-    ORIENTATIONS,
-    SNE,
-    estimate_normals,
-)
-from sne_kornia.normals.kernels import KERNELS
+import importlib
+import importlib.util
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # for type checkers and IDEs; at run time they load on first use (see __getattr__)
+    from sne_kornia.normals.estimate import (
+        DEFAULT_KERNEL,
+        DEFAULT_KERNEL_SIZE,
+        DEFAULT_METHOD,
+        INPUT_TYPES,
+        METHODS,
+        ORIENTATIONS,
+        SNE,
+        estimate_normals,
+    )
+    from sne_kornia.normals.kernels import KERNELS
+
+# The names above load torch on first use, not on import: the NumPy-only submodules (``primitives``, which the
+# road-scene generator's worker processes use) then import without it.
+_NAMES = {
+    **dict.fromkeys(
+        (
+            "DEFAULT_KERNEL",
+            "DEFAULT_KERNEL_SIZE",
+            "DEFAULT_METHOD",
+            "INPUT_TYPES",
+            "METHODS",
+            "ORIENTATIONS",
+            "SNE",
+            "estimate_normals",
+        ),
+        "sne_kornia.normals.estimate",
+    ),
+    "KERNELS": "sne_kornia.normals.kernels",
+}
 
 __all__ = [
     "DEFAULT_KERNEL",
@@ -48,3 +72,17 @@ __all__ = [
     "SNE",
     "estimate_normals",
 ]
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        value = getattr(importlib.import_module(_NAMES[name]), name)
+        globals()[name] = value  # later lookups skip __getattr__
+        return value
+    if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        return importlib.import_module(f"{__name__}.{name}")  # a submodule, as an eager package would have it
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

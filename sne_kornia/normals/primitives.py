@@ -5,8 +5,9 @@ Each primitive's ``intersect(origin, directions, t_min)`` takes ``origin`` ``(3,
 ``directions`` ``(3, ...)`` or ``(3,)`` (NumPy, broadcast against each other; any frame, any length of the
 directions) and returns the ray parameter ``t`` of the first hit beyond ``t_min`` (``inf`` on a miss) and the
 surface's outward unit normal there, ``(3, ...)``. The arithmetic keeps the arrays' dtype, except the cylinder's,
-which is float64 whatever the input (see :meth:`Cylinder.intersect`). Depends on NumPy only, except
-:func:`rotation_matrix` (a torch tensor, as the analytic scenes' API returns it).
+which is float64 whatever the input (see :meth:`Cylinder.intersect`). Depends on NumPy only (the generator's worker
+processes start without torch), except :func:`rotation_matrix`, which imports torch when called (a torch tensor, as
+the analytic scenes' API returns it).
 """
 
 from __future__ import annotations
@@ -14,9 +15,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["Plane", "Sphere", "Cylinder", "Box", "Primitive", "rotation_matrix", "quadratic_roots"]
 
@@ -71,14 +75,18 @@ def quadratic_roots(a, b, c) -> tuple[np.ndarray, np.ndarray]:
     return np.where(bad, np.inf, lo), np.where(bad | np.isnan(hi), np.inf, hi)
 
 
-def rotation_matrix(axis: Vec3, angle_deg: float, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """Rotation by ``angle_deg`` about ``axis`` (Rodrigues), ``(3, 3)``.
+def rotation_matrix(axis: Vec3, angle_deg: float, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """Rotation by ``angle_deg`` about ``axis`` (Rodrigues), ``(3, 3)`` of ``dtype`` (``None``: float64).
 
     Example:
+        >>> import torch
         >>> R = rotation_matrix((0, 0, 1), 90.0)
         >>> [round(float(v), 6) for v in R @ torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)]
         [0.0, 1.0, 0.0]
     """
+    import torch
+
+    dtype = torch.float64 if dtype is None else dtype
     a = torch.as_tensor(axis, dtype=dtype)
     norm = torch.linalg.vector_norm(a)
     if not bool(norm > 0):
@@ -207,6 +215,14 @@ class Cylinder:
         return best.astype(out_dtype), normal.astype(out_dtype)
 
 
+def _yaw(angle_deg: float) -> np.ndarray:
+    """``rotation_matrix((0, 1, 0), angle_deg)`` as float64 NumPy, without torch: bit for bit the same (every
+    entry of ``K @ K`` is exact for this axis; checked over 20,000 angles)."""
+    th = math.radians(angle_deg)
+    K = np.array([[0.0, -0.0, 1.0], [0.0, 0.0, -0.0], [-1.0, 0.0, 0.0]])
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * (K @ K)
+
+
 @dataclass(frozen=True)
 class Box:
     """An oriented box: ``size`` = full extents along its own axes, centred at ``center``, its axes the columns
@@ -225,7 +241,7 @@ class Box:
             if R.shape != (3, 3):
                 raise ValueError(f"Box.rotation must be 3x3, got shape {tuple(R.shape)}")
         else:
-            R = rotation_matrix((0.0, 1.0, 0.0), self.yaw_deg).numpy()
+            R = _yaw(self.yaw_deg)
         return tuple(tuple(float(x) for x in row) for row in R)  # type: ignore[return-value]
 
     def _half(self) -> tuple[float, float, float]:

@@ -101,3 +101,13 @@ def test_errors() -> None:
         Box((0, 0, 5), (1, 1, 1), rotation=((1.0, 0.0), (0.0, 1.0))).intersect(ORIGIN, _rays((0, 0, 1)))
     with pytest.raises(ValueError, match="radius and height"):
         Cylinder((0, 0, 5), (0, 1, 0), 0.0, 1.0).intersect(ORIGIN, _rays((0, 0, 1)))
+
+
+def test_box_yaw_without_torch_is_rotation_matrix_bit_for_bit() -> None:
+    # Boxes build their yaw in NumPy (the generator's workers run without torch); the frames must not change.
+    from sne_kornia.normals.primitives import _yaw
+
+    angles = np.concatenate([np.random.default_rng(0).uniform(-360.0, 360.0, 2000), np.arange(-360.0, 361.0, 7.5)])
+    for deg in angles.tolist():
+        reference = rotation_matrix((0.0, 1.0, 0.0), deg).numpy()
+        assert np.array_equal(_yaw(deg).view(np.uint64), reference.view(np.uint64)), deg
