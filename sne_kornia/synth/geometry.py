@@ -119,6 +119,14 @@ def screen_rect(camera: Camera, corners: np.ndarray, margin: int = 2) -> tuple[i
     return int(r0), int(r1), int(c0), int(c1)
 
 
+def _gather(a: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``a[:, mask]`` for ``a`` ``(3, h, w)`` and ``mask`` ``(h, w)``: ``(3, n)`` in row-major order, as
+    ``np.nonzero`` lists the pixels. Plane by plane with ``np.compress``, about 4x cheaper than the 2-D boolean
+    index (or an index pair) into the 3-D array."""
+    keep = mask.ravel()
+    return np.stack([np.compress(keep, a[i]) for i in range(a.shape[0])])
+
+
 def _update(
     t_best: np.ndarray,
     prim: np.ndarray,
@@ -197,7 +205,7 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
         if road.vcurve <= 0:
             todo &= b0 < 0
         rows, cols = np.nonzero(todo)
-        dd = d[:, rows, cols]
+        dd = _gather(d, todo)
         for pid, side, sign in ((PRIM_LEFT_CURB, road.left, -1.0), (PRIM_RIGHT_CURB, road.right, 1.0)):
             if not side.sidewalk:
                 continue
@@ -226,7 +234,7 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
                 continue
             if count < need.size // 2:
                 rows, cols = np.nonzero(need)
-                t, normal = objects[k].shape.intersect(o, d[:, r0 + rows, c0 + cols], t_min=T_MIN)
+                t, normal = objects[k].shape.intersect(o, _gather(d[:, r0:r1, c0:c1], need), t_min=T_MIN)
                 closer = t < sub_t[rows, cols]
                 rr, cc = rows[closer], cols[closer]
                 sub_t[rr, cc] = t[closer]
@@ -359,9 +367,7 @@ def shadowed(scene: Scene, hits: Hits, light_dir: np.ndarray, candidates: np.nda
         cand &= (la >= lo[0]) & (la <= hi[0]) & (lb >= lo[1]) & (lb <= hi[1]) & (lcv <= hi[2])
         if not cand.any():
             continue
-        # np.compress of each flattened plane: about 4x cheaper than a 2-D boolean index into (3, h, w).
-        keep = cand.ravel()
-        o = np.stack([np.compress(keep, origins[i, r0:r1, c0:c1]) for i in range(3)])
+        o = _gather(origins[:, r0:r1, c0:c1], cand)
         t = obj.shape.intersect(o, L, t_min=T_MIN, with_normals=False)
         sub = np.zeros(cand.shape, dtype=bool)
         sub[cand] = np.isfinite(t)
