@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sne_kornia.normals.primitives import quadratic_roots
+from sne_kornia.normals.primitives import Box, quadratic_roots
+from sne_kornia.synth._box_hits import box_hits
 from sne_kornia.synth.camera import Camera
 from sne_kornia.synth.scene import Road, Scene, SemanticClass
 
@@ -227,21 +228,29 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
         r0, r1, c0, c1 = rects[k]
         sub_t = t_best[r0:r1, c0:c1]
         pid = PRIM_FIRST_OBJECT + k
+        shape = objects[k].shape
         if nearest[k] > 0:
             need = sub_t > nearest[k]
             count = int(np.count_nonzero(need))
             if count == 0:
                 continue
+            if isinstance(shape, Box):  # the compiled pass: the same choice of pixels, the same numbers
+                farther = nearest[k] if count < need.size // 2 else None
+                box_hits(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN, farther)
+                continue
             if count < need.size // 2:
                 rows, cols = np.nonzero(need)
-                t, normal = objects[k].shape.intersect(o, _gather(d[:, r0:r1, c0:c1], need), t_min=T_MIN)
+                t, normal = shape.intersect(o, _gather(d[:, r0:r1, c0:c1], need), t_min=T_MIN)
                 closer = t < sub_t[rows, cols]
                 rr, cc = rows[closer], cols[closer]
                 sub_t[rr, cc] = t[closer]
                 prim[r0 + rr, c0 + cc] = pid
                 normals[:, r0 + rr, c0 + cc] = normal[:, closer]
                 continue
-        t, normal = objects[k].shape.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
+        if isinstance(shape, Box):
+            box_hits(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN)
+            continue
+        t, normal = shape.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
         _update(sub_t, prim[r0:r1, c0:c1], t, pid, normals[:, r0:r1, c0:c1], normal)
 
     sky = prim == PRIM_SKY

@@ -1,0 +1,92 @@
+"""The compiled box pass of the ray caster (synth._box_hits) against the NumPy primitive and update it replaces:
+the same hits, ids and normals bit for bit, in float32 and float64, for turned and axis-aligned boxes, with and
+without the farther-than filter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sne_kornia.normals.primitives import Box
+from sne_kornia.synth._box_hits import box_hits
+from sne_kornia.synth.camera import Camera, kitti_intrinsics
+from sne_kornia.synth.geometry import T_MIN
+
+
+def _reference(box, o, d, rect, t_best, prim, normals, pid, farther):
+    # What raycast did before: Box.intersect on the rectangle (or its farther pixels), then the nearest-hit update.
+    r0, r1, c0, c1 = rect
+    sub_t = t_best[r0:r1, c0:c1]
+    if farther is not None:
+        rows, cols = np.nonzero(sub_t > farther)
+        t, normal = box.intersect(o, d[:, r0 + rows, c0 + cols], t_min=T_MIN)
+        closer = t < sub_t[rows, cols]
+        rr, cc = rows[closer], cols[closer]
+        sub_t[rr, cc] = t[closer]
+        prim[r0 + rr, c0 + cc] = pid
+        normals[:, r0 + rr, c0 + cc] = normal[:, closer]
+        return
+    t, normal = box.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
+    closer = t < sub_t
+    np.copyto(sub_t, t, where=closer)
+    np.copyto(prim[r0:r1, c0:c1], np.int16(pid), where=closer)
+    np.copyto(normals[:, r0:r1, c0:c1], normal, where=closer[None])
+
+
+def _boxes(rng):
+    yield Box((1.5, 1.0, 12.0), (1.8, 1.5, 4.2))  # axis-aligned: coefficients 0 and 1 skipped
+    for _ in range(6):
+        yaw = rng.uniform(-np.pi, np.pi)
+        c, s = float(np.cos(yaw)), float(np.sin(yaw))
+        centre = (float(rng.uniform(-6, 6)), float(rng.uniform(0.0, 2.0)), float(rng.uniform(4, 40)))
+        size = tuple(float(v) for v in rng.uniform(0.5, 8.0, 3))
+        yield Box(centre, size, rotation=((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c)))
+    yield Box((0.0, 1.65, 0.3), (4.0, 3.0, 4.0))  # the camera inside: exits only (t_near < t_min)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("filtered", [False, True])
+def test_box_hits_equal_the_numpy_path_bit_for_bit(dtype, filtered):
+    rng = np.random.default_rng(7)
+    cam = Camera(kitti_intrinsics((60, 200)), (60, 200))
+    d = cam.rays(dtype)
+    o = cam.origin.astype(dtype)
+    for k, box in enumerate(_boxes(rng)):
+        start = rng.uniform(3.0, 60.0, d.shape[1:]).astype(dtype)  # earlier hits at random depths
+        bufs = [(start.copy(), np.full(start.shape, -1, np.int16), np.zeros(d.shape, dtype)) for _ in range(2)]
+        rect = (
+            int(rng.integers(0, 20)),
+            int(rng.integers(40, 61)),
+            int(rng.integers(0, 80)),
+            int(rng.integers(120, 201)),
+        )
+        farther = float(rng.uniform(5.0, 30.0)) if filtered else None
+        _reference(box, o, d, rect, *bufs[0], 6 + k, farther)
+        box_hits(box, o, d, rect, *bufs[1], 6 + k, T_MIN, farther)
+        for ref, got in zip(bufs[0], bufs[1]):
+            assert np.array_equal(ref.view(np.uint8), got.view(np.uint8)), (k, box)
+        if k < 7:
+            assert (bufs[1][1] == 6 + k).any(), "the box must win some pixels for the test to mean anything"
+
+
+def test_outside_the_rectangle_nothing_changes():
+    cam = Camera(kitti_intrinsics((40, 120)), (40, 120))
+    d = cam.rays(np.float32)
+    t_best = np.full(d.shape[1:], 300.0, np.float32)
+    prim = np.full(d.shape[1:], -1, np.int16)
+    normals = np.zeros(d.shape, np.float32)
+    box_hits(
+        Box((0.0, 1.0, 10.0), (8.0, 4.0, 2.0)),
+        cam.origin.astype(np.float32),
+        d,
+        (5, 30, 10, 100),
+        t_best,
+        prim,
+        normals,
+        9,
+        T_MIN,
+    )
+    outside = np.ones(prim.shape, bool)
+    outside[5:30, 10:100] = False
+    assert (prim[outside] == -1).all() and (t_best[outside] == 300.0).all() and (normals[:, outside] == 0).all()
+    assert (prim[5:30, 10:100] == 9).any()
