@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sne_kornia.normals.primitives import Box, quadratic_roots
-from sne_kornia.synth._box_hits import box_hits
+from sne_kornia.normals.primitives import Box, Cylinder, quadratic_roots
+from sne_kornia.synth._hits import box_hits, cylinder_hits
 from sne_kornia.synth.camera import Camera
 from sne_kornia.synth.scene import Road, Scene, SemanticClass
 
@@ -39,6 +39,9 @@ PRIM_RIGHT_CURB = 4
 PRIM_ROAD_LEFT = 5
 PRIM_FIRST_OBJECT = 6
 ROAD_PRIMS = (PRIM_ROAD_RIGHT, PRIM_ROAD_LEFT)
+
+# Shapes whose primary hits a compiled pass casts (synth._hits); the others (crowns) go through their intersect.
+_COMPILED_HITS = {Box: box_hits, Cylinder: cylinder_hits}
 
 
 @dataclass
@@ -234,9 +237,10 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
             count = int(np.count_nonzero(need))
             if count == 0:
                 continue
-            if isinstance(shape, Box):  # the compiled pass: the same choice of pixels, the same numbers
+            compiled = _COMPILED_HITS.get(type(shape))
+            if compiled is not None:  # the same choice of pixels, the same numbers
                 farther = nearest[k] if count < need.size // 2 else None
-                box_hits(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN, farther)
+                compiled(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN, farther)
                 continue
             if count < need.size // 2:
                 rows, cols = np.nonzero(need)
@@ -247,8 +251,9 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
                 prim[r0 + rr, c0 + cc] = pid
                 normals[:, r0 + rr, c0 + cc] = normal[:, closer]
                 continue
-        if isinstance(shape, Box):
-            box_hits(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN)
+        compiled = _COMPILED_HITS.get(type(shape))
+        if compiled is not None:
+            compiled(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN)
             continue
         t, normal = shape.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
         _update(sub_t, prim[r0:r1, c0:c1], t, pid, normals[:, r0:r1, c0:c1], normal)

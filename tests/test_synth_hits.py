@@ -1,32 +1,32 @@
-"""The compiled box pass of the ray caster (synth._box_hits) against the NumPy primitive and update it replaces:
-the same hits, ids and normals bit for bit, in float32 and float64, for turned and axis-aligned boxes, with and
-without the farther-than filter."""
+"""The compiled passes of the ray caster (synth._hits) against the NumPy primitives and the update they replace:
+the same hits, ids and normals bit for bit, in float32 and float64, for turned and axis-aligned boxes, capped and
+open, upright and tilted cylinders, with and without the farther-than filter."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sne_kornia.normals.primitives import Box
-from sne_kornia.synth._box_hits import box_hits
+from sne_kornia.normals.primitives import Box, Cylinder
+from sne_kornia.synth._hits import box_hits, cylinder_hits
 from sne_kornia.synth.camera import Camera, kitti_intrinsics
 from sne_kornia.synth.geometry import T_MIN
 
 
-def _reference(box, o, d, rect, t_best, prim, normals, pid, farther):
+def _reference(shape, o, d, rect, t_best, prim, normals, pid, farther):
     # What raycast did before: Box.intersect on the rectangle (or its farther pixels), then the nearest-hit update.
     r0, r1, c0, c1 = rect
     sub_t = t_best[r0:r1, c0:c1]
     if farther is not None:
         rows, cols = np.nonzero(sub_t > farther)
-        t, normal = box.intersect(o, d[:, r0 + rows, c0 + cols], t_min=T_MIN)
+        t, normal = shape.intersect(o, d[:, r0 + rows, c0 + cols], t_min=T_MIN)
         closer = t < sub_t[rows, cols]
         rr, cc = rows[closer], cols[closer]
         sub_t[rr, cc] = t[closer]
         prim[r0 + rr, c0 + cc] = pid
         normals[:, r0 + rr, c0 + cc] = normal[:, closer]
         return
-    t, normal = box.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
+    t, normal = shape.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
     closer = t < sub_t
     np.copyto(sub_t, t, where=closer)
     np.copyto(prim[r0:r1, c0:c1], np.int16(pid), where=closer)
@@ -44,14 +44,32 @@ def _boxes(rng):
     yield Box((0.0, 1.65, 0.3), (4.0, 3.0, 4.0))  # the camera inside: exits only (t_near < t_min)
 
 
+def _cylinders(rng):
+    yield Cylinder((2.0, 0.0, 10.0), (0.0, 1.0, 0.0), 0.15, 6.0, capped=False)  # a pole
+    yield Cylinder((-3.0, 4.5, 14.0), (0.0, -1.0, 0.0), 0.4, 4.5)  # a trunk, axis down, capped
+    for _ in range(4):
+        axis = tuple(float(v) for v in rng.normal(size=3))
+        base = (float(rng.uniform(-4, 4)), float(rng.uniform(-1.0, 2.0)), float(rng.uniform(5, 30)))
+        yield Cylinder(
+            base, axis, float(rng.uniform(0.2, 2.0)), float(rng.uniform(0.5, 5.0)), capped=bool(rng.integers(2))
+        )
+    yield Cylinder((0.0, -1.0, 0.0), (0.0, 1.0, 0.0), 3.0, 5.0)  # around the camera
+
+
+def _shapes(rng):
+    yield from ((box, box_hits) for box in _boxes(rng))
+    yield from ((cyl, cylinder_hits) for cyl in _cylinders(rng))
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("filtered", [False, True])
-def test_box_hits_equal_the_numpy_path_bit_for_bit(dtype, filtered):
+def test_compiled_hits_equal_the_numpy_path_bit_for_bit(dtype, filtered):
     rng = np.random.default_rng(7)
     cam = Camera(kitti_intrinsics((60, 200)), (60, 200))
     d = cam.rays(dtype)
     o = cam.origin.astype(dtype)
-    for k, box in enumerate(_boxes(rng)):
+    won = 0
+    for k, (shape, compiled) in enumerate(_shapes(rng)):
         start = rng.uniform(3.0, 60.0, d.shape[1:]).astype(dtype)  # earlier hits at random depths
         bufs = [(start.copy(), np.full(start.shape, -1, np.int16), np.zeros(d.shape, dtype)) for _ in range(2)]
         rect = (
@@ -61,12 +79,12 @@ def test_box_hits_equal_the_numpy_path_bit_for_bit(dtype, filtered):
             int(rng.integers(120, 201)),
         )
         farther = float(rng.uniform(5.0, 30.0)) if filtered else None
-        _reference(box, o, d, rect, *bufs[0], 6 + k, farther)
-        box_hits(box, o, d, rect, *bufs[1], 6 + k, T_MIN, farther)
+        _reference(shape, o, d, rect, *bufs[0], 6 + k, farther)
+        compiled(shape, o, d, rect, *bufs[1], 6 + k, T_MIN, farther)
         for ref, got in zip(bufs[0], bufs[1]):
-            assert np.array_equal(ref.view(np.uint8), got.view(np.uint8)), (k, box)
-        if k < 7:
-            assert (bufs[1][1] == 6 + k).any(), "the box must win some pixels for the test to mean anything"
+            assert np.array_equal(ref.view(np.uint8), got.view(np.uint8)), (k, shape)
+        won += bool((bufs[1][1] == 6 + k).any())
+    assert won >= 10, "most shapes must win pixels for the test to mean anything"
 
 
 def test_outside_the_rectangle_nothing_changes():
