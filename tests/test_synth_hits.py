@@ -1,6 +1,6 @@
 """The compiled passes of the ray caster (synth._hits) against the NumPy primitives and the update they replace:
 the same hits, ids and normals bit for bit, in float32 and float64, for turned and axis-aligned boxes, capped and
-open, upright and tilted cylinders, with and without the farther-than filter."""
+open, upright and tilted cylinders, crowns (balls), with and without the farther-than filter."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from sne_kornia.normals.primitives import Box, Cylinder
-from sne_kornia.synth._hits import box_hits, cylinder_hits
+from sne_kornia.synth._hits import ball_hits, box_hits, cylinder_hits
 from sne_kornia.synth.camera import Camera, kitti_intrinsics
 from sne_kornia.synth.geometry import T_MIN
+from sne_kornia.synth.scene import Ball
 
 
 def _reference(shape, o, d, rect, t_best, prim, normals, pid, farther):
@@ -56,9 +57,17 @@ def _cylinders(rng):
     yield Cylinder((0.0, -1.0, 0.0), (0.0, 1.0, 0.0), 3.0, 5.0)  # around the camera
 
 
+def _balls(rng):
+    for _ in range(4):
+        centre = (float(rng.uniform(-5, 5)), float(rng.uniform(2.0, 6.0)), float(rng.uniform(6, 40)))
+        yield Ball(centre, float(rng.uniform(0.8, 3.5)))
+    yield Ball((0.0, 1.65, 1.0), 2.0)  # around the camera: exits only
+
+
 def _shapes(rng):
     yield from ((box, box_hits) for box in _boxes(rng))
     yield from ((cyl, cylinder_hits) for cyl in _cylinders(rng))
+    yield from ((ball, ball_hits) for ball in _balls(rng))
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
@@ -84,7 +93,7 @@ def test_compiled_hits_equal_the_numpy_path_bit_for_bit(dtype, filtered):
         for ref, got in zip(bufs[0], bufs[1]):
             assert np.array_equal(ref.view(np.uint8), got.view(np.uint8)), (k, shape)
         won += bool((bufs[1][1] == 6 + k).any())
-    assert won >= 10, "most shapes must win pixels for the test to mean anything"
+    assert won >= 14, "most shapes must win pixels for the test to mean anything"
 
 
 def test_outside_the_rectangle_nothing_changes():

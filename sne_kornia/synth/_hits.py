@@ -1,8 +1,9 @@
-"""The primary rays' hits on boxes and cylinders, each in one pass compiled by Numba, written into the ray
-caster's buffers: the same numbers as :meth:`sne_kornia.normals.primitives.Box.intersect` (``Cylinder``)
-followed by the nearest-hit update of :func:`sne_kornia.synth.geometry.raycast`, bit for bit.
+"""The primary rays' hits on boxes, cylinders and balls, each in one pass compiled by Numba, written into the
+ray caster's buffers: the same numbers as :meth:`sne_kornia.normals.primitives.Box.intersect` (``Cylinder``,
+:class:`sne_kornia.synth.scene.Ball`) followed by the nearest-hit update of
+:func:`sne_kornia.synth.geometry.raycast`, bit for bit.
 
-Boxes (vehicles, buildings, walls), poles and trunks are a frame's objects; NumPy made 40-80 passes over each
+Boxes (vehicles, buildings, walls), poles, trunks and crowns are a frame's objects; NumPy made 40-80 passes over each
 one's screen rectangle (the intersection, the normal, the update), here every temporary stays in a register. Bit
 for bit because every operation is the NumPy code's own, in its order and its dtype: a Python float in that code
 is cast to the arrays' dtype first (NumPy 2's promotion of Python scalars), so the kernels get their constants as
@@ -14,8 +15,13 @@ first call for each dtype (about a second each), then cached beside this file (`
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numba
 import numpy as np
+
+if TYPE_CHECKING:
+    from sne_kornia.synth.scene import Ball
 
 from sne_kornia.normals.primitives import Box, Cylinder, _dot, _unit, _vec
 
@@ -260,3 +266,54 @@ def cylinder_hits(
     r0, r1, c0, c1 = rect
     scratch = np.empty(1, dtype=d.dtype)
     _cylinder_kernel(d, r0, r1, c0, c1, axis, flags, scalars, t_best, prim, normals, np.int16(pid), scratch)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ball_kernel(d, r0, r1, c0, c1, consts, t_best, prim, normals, pid):  # pragma: no cover - compiled
+    rel0, rel1, rel2, cc, t_min, farther = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
+    zero, floor, inf = consts[7], consts[8], consts[9]
+    only_farther = consts[6] != zero
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            best = t_best[r, c]
+            if only_farther and not best > farther:
+                continue
+            x0, x1, x2 = d[0, r, c], d[1, r, c], d[2, r, c]
+            a = x0 * x0 + x1 * x1 + x2 * x2
+            half_b = x0 * rel0 + x1 * rel1 + x2 * rel2
+            disc = half_b * half_b - a * cc
+            t = (-half_b - np.sqrt(disc)) / a
+            t = t if (disc >= zero and t > t_min) else inf
+            if not t < best:
+                continue
+            tt = t if np.isfinite(t) else zero
+            q0, q1, q2 = rel0 + tt * x0, rel1 + tt * x1, rel2 + tt * x2
+            norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+            norm = norm if (norm > floor or np.isnan(norm)) else floor
+            t_best[r, c] = t
+            prim[r, c] = pid
+            normals[0, r, c] = q0 / norm
+            normals[1, r, c] = q1 / norm
+            normals[2, r, c] = q2 / norm
+
+
+def ball_hits(
+    ball: Ball,
+    origin: np.ndarray,
+    d: np.ndarray,
+    rect: tuple[int, int, int, int],
+    t_best: np.ndarray,
+    prim: np.ndarray,
+    normals: np.ndarray,
+    pid: int,
+    t_min: float,
+    farther_than: float | None = None,
+) -> None:
+    """:func:`box_hits` for a :class:`~sne_kornia.synth.scene.Ball` (a tree's crown), in the rays' dtype as its
+    ``intersect`` computes; the arguments are :func:`box_hits`'."""
+    rel = [origin[i] - ball.center[i] for i in range(3)]  # the NumPy path's scalars, by its own expressions
+    cc = rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] - ball.radius**2
+    farther = 0.0 if farther_than is None else farther_than
+    consts = np.array([*rel, cc, t_min, farther, farther_than is not None, 0.0, 1e-12, np.inf], dtype=d.dtype)
+    r0, r1, c0, c1 = rect
+    _ball_kernel(d, r0, r1, c0, c1, consts, t_best, prim, normals, np.int16(pid))

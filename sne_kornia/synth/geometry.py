@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from sne_kornia.normals.primitives import Box, Cylinder, quadratic_roots
-from sne_kornia.synth._hits import box_hits, cylinder_hits
+from sne_kornia.synth._hits import ball_hits, box_hits, cylinder_hits
 from sne_kornia.synth.camera import Camera
-from sne_kornia.synth.scene import Road, Scene, SemanticClass
+from sne_kornia.synth.scene import Ball, Road, Scene, SemanticClass
 
 T_MAX = 300.0  # metres of camera depth; rays that hit nothing nearer see the sky
 T_MIN = 1e-4  # metres: a ray meets nothing nearer its origin (no self-hits of shadow rays)
@@ -40,8 +40,9 @@ PRIM_ROAD_LEFT = 5
 PRIM_FIRST_OBJECT = 6
 ROAD_PRIMS = (PRIM_ROAD_RIGHT, PRIM_ROAD_LEFT)
 
-# Shapes whose primary hits a compiled pass casts (synth._hits); the others (crowns) go through their intersect.
-_COMPILED_HITS = {Box: box_hits, Cylinder: cylinder_hits}
+# The compiled pass (synth._hits) that casts each object shape's primary rays; any other shape goes through its
+# own intersect.
+_COMPILED_HITS = {Box: box_hits, Cylinder: cylinder_hits, Ball: ball_hits}
 
 
 @dataclass
