@@ -1,6 +1,7 @@
 """The compiled passes of the ray caster (synth._hits) against the NumPy primitives and the update they replace:
 the same hits, ids and normals bit for bit, in float32 and float64, for turned and axis-aligned boxes, capped and
-open, upright and tilted cylinders, crowns (balls), with and without the farther-than filter."""
+open, upright and tilted cylinders, crowns (balls), with and without the farther-than filter; and the shadow
+tests (synth._shadow_hits) against geometry.shadowed's NumPy path, pixel for pixel."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 
 from sne_kornia.normals.primitives import Box, Cylinder
 from sne_kornia.synth._hits import ball_hits, box_hits, cylinder_hits
+from sne_kornia.synth._shadow_hits import shadow_hits
 from sne_kornia.synth.camera import Camera, kitti_intrinsics
 from sne_kornia.synth.geometry import T_MIN
 from sne_kornia.synth.scene import Ball
@@ -117,3 +119,52 @@ def test_outside_the_rectangle_nothing_changes():
     outside[5:30, 10:100] = False
     assert (prim[outside] == -1).all() and (t_best[outside] == 300.0).all() and (normals[:, outside] == 0).all()
     assert (prim[5:30, 10:100] == 9).any()
+
+
+def _shadow_reference(shape, ls, origins, candidates, out, rect, lo, hi, light):
+    # geometry.shadowed's NumPy path for one occluder.
+    r0, r1, c0, c1 = rect
+    la, lb, lcv = ls[0, r0:r1, c0:c1], ls[1, r0:r1, c0:c1], ls[2, r0:r1, c0:c1]
+    cand = candidates[r0:r1, c0:c1] & ~out[r0:r1, c0:c1]
+    cand &= (la >= lo[0]) & (la <= hi[0]) & (lb >= lo[1]) & (lb <= hi[1]) & (lcv <= hi[2])
+    t = shape.intersect(origins[:, r0:r1, c0:c1][:, cand], light, t_min=T_MIN, with_normals=False)
+    sub = np.zeros(cand.shape, dtype=bool)
+    sub[cand] = np.isfinite(t)
+    out[r0:r1, c0:c1] |= sub
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_compiled_shadow_tests_equal_the_numpy_path(dtype):
+    rng = np.random.default_rng(11)
+    h, w = 48, 160
+    light = np.array([0.3, 0.8, -0.5])
+    light = (light / np.linalg.norm(light)).astype(dtype)
+    shaded = 0
+    for k, (shape, _) in enumerate(_shapes(rng)):
+        # Surface points on the ground around and under the shape, a little above it (as the shadow origins are).
+        corners = shape.corners()
+        lo_xyz, hi_xyz = corners.min(axis=0) - 4.0, corners.max(axis=0) + 4.0
+        origins = np.stack(
+            [
+                rng.uniform(lo_xyz[0], hi_xyz[0], (h, w)),
+                rng.uniform(-0.5, max(lo_xyz[1] + 4.0, 0.0), (h, w)),
+                rng.uniform(lo_xyz[2], hi_xyz[2], (h, w)),
+            ]
+        ).astype(dtype)
+        ls = rng.normal(size=(3, h, w)).astype(dtype)  # light-space coordinates: only the bounds test reads them
+        lo, hi = [-1.5, -1.5, -9.0], [1.5, 1.5, 1.0]
+        candidates = rng.random((h, w)) < 0.8
+        outs = [rng.random((h, w)) < 0.1 for _ in range(2)]
+        outs[1][:] = outs[0]
+        rect = (
+            int(rng.integers(0, 10)),
+            int(rng.integers(30, 49)),
+            int(rng.integers(0, 40)),
+            int(rng.integers(100, 161)),
+        )
+        before = outs[0].copy()
+        _shadow_reference(shape, ls, origins, candidates, outs[0], rect, lo, hi, light)
+        shadow_hits(shape, ls, origins, candidates, outs[1], rect, lo, hi, light, T_MIN)
+        assert np.array_equal(outs[0], outs[1]), (k, shape)
+        shaded += int((outs[1] & ~before).sum() > 0)
+    assert shaded >= 12, "most occluders must shade pixels for the test to mean anything"

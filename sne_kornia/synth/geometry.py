@@ -23,6 +23,7 @@ import numpy as np
 
 from sne_kornia.normals.primitives import Box, Cylinder, quadratic_roots
 from sne_kornia.synth._hits import ball_hits, box_hits, cylinder_hits
+from sne_kornia.synth._shadow_hits import shadow_hits
 from sne_kornia.synth.camera import Camera
 from sne_kornia.synth.scene import Ball, Road, Scene, SemanticClass
 
@@ -377,6 +378,9 @@ def shadowed(scene: Scene, hits: Hits, light_dir: np.ndarray, candidates: np.nda
         lc = corners @ basis.T  # (8, 3) light-space corners
         # Python floats: NumPy float64 scalars would make each comparison convert the float32 arrays first.
         lo, hi = (lc.min(axis=0) - 1e-3).tolist(), (lc.max(axis=0) + 1e-3).tolist()
+        if type(obj.shape) in _COMPILED_HITS:  # the same tests, compiled
+            shadow_hits(obj.shape, ls, origins, candidates, out, rect, lo, hi, L, T_MIN)
+            continue
         la, lb, lcv = ls[0, r0:r1, c0:c1], ls[1, r0:r1, c0:c1], ls[2, r0:r1, c0:c1]
         cand = candidates[r0:r1, c0:c1] & ~out[r0:r1, c0:c1]
         cand &= (la >= lo[0]) & (la <= hi[0]) & (lb >= lo[1]) & (lb <= hi[1]) & (lcv <= hi[2])
