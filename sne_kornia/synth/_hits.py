@@ -317,3 +317,24 @@ def ball_hits(
     consts = np.array([*rel, cc, t_min, farther, farther_than is not None, 0.0, 1e-12, np.inf], dtype=d.dtype)
     r0, r1, c0, c1 = rect
     _ball_kernel(d, r0, r1, c0, c1, consts, t_best, prim, normals, np.int16(pid))
+
+
+def warm_up(dtype: type = np.float32) -> None:
+    """Compile (or load from Numba's cache) the kernels of this module and of
+    :mod:`~sne_kornia.synth._shadow_hits` for ``dtype``, on a 2x2 image: the fork server of the generator's
+    workers does it once, so that the workers forked from it do not each load them (about 0.35 s apiece)."""
+    from sne_kornia.synth._shadow_hits import shadow_hits
+    from sne_kornia.synth.scene import Ball
+
+    shapes = (
+        Box((0.0, 0.0, 5.0), (1.0, 1.0, 1.0)),
+        Cylinder((0.0, 0.0, 5.0), (0.0, 1.0, 0.0), 0.5, 1.0),
+        Ball((0.0, 0.0, 5.0), 0.5),
+    )
+    d = np.ones((3, 2, 2), dtype)
+    candidates = np.ones((2, 2), bool)
+    for shape, hits in zip(shapes, (box_hits, cylinder_hits, ball_hits)):
+        t_best, prim, normals = np.full((2, 2), 9.0, dtype), np.zeros((2, 2), np.int16), np.zeros((3, 2, 2), dtype)
+        hits(shape, np.zeros(3, dtype), d, (0, 2, 0, 2), t_best, prim, normals, 6, 1e-4)
+        out = np.zeros((2, 2), bool)
+        shadow_hits(shape, d, d, candidates, out, (0, 2, 0, 2), [-9.0] * 3, [9.0] * 3, np.ones(3, dtype), 1e-4)

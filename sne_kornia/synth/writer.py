@@ -301,13 +301,14 @@ def start_method() -> mp.context.BaseContext:
     """How worker processes start: ``forkserver`` where the OS has it, else ``spawn``.
 
     Never a plain ``fork``: the caller may hold torch / OpenMP threads, which fork does not copy safely. A fork
-    server is a fresh process that imports the generator once, then forks every worker from itself: measured
-    on the loaded 2-core machine, starting 2 workers took 4.1 s this way and 8.0 s with spawn (each spawned
-    worker imports torch anew).
+    server is a fresh process that imports the generator (NumPy and OpenCV, no torch) and loads its compiled
+    kernels once (:mod:`sne_kornia.synth._worker`), then forks every worker from itself. Measured on the 2-core
+    machine: the first pool of 2 workers starts in 1.0-1.3 s (the server's start), every later one of the same
+    process in 0.1 s; before the generator shed torch the first took 2.3 s, and 8.0 s with spawn.
     """
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload([__name__])
+        ctx.set_forkserver_preload(["sne_kornia.synth._worker"])  # this module, and the compiled kernels loaded
         return ctx
     return mp.get_context("spawn")
 
