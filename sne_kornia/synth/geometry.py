@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sne_kornia.normals.primitives import Box, Cylinder, quadratic_roots
+from sne_kornia.synth._ground_hits import ground_hits
 from sne_kornia.synth._hits import ball_hits, box_hits, cylinder_hits
 from sne_kornia.synth._shadow_hits import shadow_hits
 from sne_kornia.synth.camera import Camera
@@ -67,31 +68,18 @@ class Hits:
     lateral: np.ndarray
 
 
-def surface_t(
-    road: Road, height: float, level: float, g: float, d: np.ndarray, shared: tuple | None = None
-) -> np.ndarray:
-    """Ray parameter of the first hit of ``Y = ground(Z) + level + g * s`` from ``(0, height, 0)`` along ``d``.
-
-    The ray's height above the surface is ``f(t) = a t^2 + b t + c`` with ``c = f(0) > 0`` (the camera is above
-    every piece): the first root is ``c / q`` where the ray descends (``b < 0``); where it rises it can still
-    meet a surface curving up towards it (``a < 0``), at ``q / a``; otherwise (``a >= 0``, ``b >= 0``) never.
-    ``shared``: ``(dz^2, dy - slope dz)`` of ``d`` when the caller solves several pieces on the same rays.
-    """
-    dx, dy, dz = d
-    c = height - level + g * road.x0
-    if c <= 0:
-        raise ValueError(f"the camera must be above the surface: height {height} <= level {level - g * road.x0}")
-    dz2, b0 = shared if shared is not None else (dz * dz, dy - road.slope * dz)
-    a_coef = 0.5 * g * road.curvature - road.vcurve
-    a = a_coef * dz2
-    b = b0 - g * dx if g else b0
-    with np.errstate(all="ignore"):
-        disc = b * b - (4.0 * c) * a
-        sq = np.sqrt(disc)  # NaN where disc < 0, which the comparisons below reject
-        q = -0.5 * (b + np.copysign(sq, b))
-        t = np.where(b < 0, c / q, q / a if a_coef < 0 else np.inf)
-        t = np.where(t > T_MIN, t, np.inf)  # NaN -> inf as well
-    return t.astype(d.dtype, copy=False)
+def ground_pieces(road: Road) -> list[tuple[int, float, float, str]]:
+    """The ground pieces ``(id, level, cross slope, region)`` in the order they are cast: the road (one piece
+    when both halves share a cross slope, else its left and right halves), then the left and right sides."""
+    g_left, g_right = road.camber
+    pieces: list[tuple[int, float, float, str]] = []
+    if g_left == g_right:
+        pieces.append((PRIM_ROAD_RIGHT, 0.0, g_right, "road"))
+    else:
+        pieces += [(PRIM_ROAD_LEFT, 0.0, g_left, "road_left"), (PRIM_ROAD_RIGHT, 0.0, g_right, "road_right")]
+    pieces.append((PRIM_LEFT_SIDE, road.side_level(-1.0), 0.0, "left"))
+    pieces.append((PRIM_RIGHT_SIDE, road.side_level(1.0), 0.0, "right"))
+    return pieces
 
 
 def curb_t(road: Road, height: float, edge: float, lo_level: float, hi_level: float, d: np.ndarray) -> np.ndarray:
@@ -168,14 +156,7 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
     o = cam.origin.astype(d.dtype)
 
     g_left, g_right = road.camber
-    # The ground pieces: (id, level, cross slope, lateral region); one road piece when both halves are one plane.
-    pieces: list[tuple[int, float, float, str]] = []
-    if g_left == g_right:
-        pieces.append((PRIM_ROAD_RIGHT, 0.0, g_right, "road"))
-    else:
-        pieces += [(PRIM_ROAD_LEFT, 0.0, g_left, "road_left"), (PRIM_ROAD_RIGHT, 0.0, g_right, "road_right")]
-    pieces.append((PRIM_LEFT_SIDE, road.side_level(-1.0), 0.0, "left"))
-    pieces.append((PRIM_RIGHT_SIDE, road.side_level(1.0), 0.0, "right"))
+    pieces = ground_pieces(road)
     b0 = d[1] - road.slope * d[2]  # the ray's climb relative to ground(Z), per unit of t
     band = slice(0, d.shape[1])
     if all(0.5 * g * road.curvature - road.vcurve >= 0 for _, _, g, _ in pieces):
@@ -183,26 +164,7 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
         g_max = max(abs(g_left), abs(g_right))
         down = np.flatnonzero((b0 - g_max * np.abs(d[0]) < 0).any(axis=1))
         band = slice(int(down[0]), int(down[-1]) + 1) if down.size else slice(0, 0)
-    db = d[:, band]
-    tb, pb = t_best[band], prim[band]
-
-    def lateral_at(t: np.ndarray) -> np.ndarray:
-        with np.errstate(invalid="ignore"):
-            return t * db[0] - road.centre(t * db[2])
-
-    shared = (db[2] * db[2], b0[band])
-    for pid, level, g, region in pieces:
-        t = surface_t(road, h, level, g, db, shared)
-        s = lateral_at(t)
-        if region == "road":
-            inside = np.abs(s) <= half
-        elif region == "road_left":
-            inside = (s < 0) & (s >= -half)
-        elif region == "road_right":
-            inside = (s >= 0) & (s <= half)
-        else:
-            inside = s < -half if region == "left" else s > half
-        _update(tb, pb, np.where(inside, t, np.inf), pid)
+    ground_hits(road, h, pieces, d, b0, band, t_best, prim, T_MIN)
     if road.left.sidewalk or road.right.sidewalk:
         # A ray that meets a curb face passes under the sidewalk top and above the road edge, so no ground
         # piece has caught it yet: only those pixels are tested. Without a sag (vcurve <= 0) the ray must also

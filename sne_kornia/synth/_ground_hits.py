@@ -1,0 +1,113 @@
+"""The primary rays' hits on the ground pieces (the road's halves, the sides), all pieces in one pass compiled by
+Numba, piece after piece, the nearest hit winning.
+
+A piece is the surface ``Y = ground(Z) + level + g s`` (``g`` its cross slope, ``s = X - centre(Z)`` the lateral
+offset; see :class:`~sne_kornia.synth.scene.Road`) inside its lateral region. Along a ray from the camera at
+``(0, height, 0)`` its height above the surface is ``f(t) = a t^2 + b t + c`` with ``c = f(0) > 0`` (the camera
+is above every piece), ``a = (g curvature / 2 - vcurve) d_z^2`` and ``b = d_y - slope d_z - g d_x``: the first
+root is ``c / q`` (``q = -(b + sign(b) sqrt(b^2 - 4 a c)) / 2``, the stable form) where the ray descends
+(``b < 0``); where it rises it can still meet a surface curving up towards it (``a < 0``), at ``q / a``;
+otherwise (``a >= 0``, ``b >= 0``) never. A hit counts inside the piece's region of ``s`` only.
+
+Bit for bit the NumPy formulation this replaced (tested against it), by the rules of :mod:`sne_kornia.synth._hits`:
+its operations in its order, its Python floats cast to the rays' dtype, its Python-float branches decided on the
+Python floats.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from sne_kornia.synth.scene import Road
+
+REGIONS = ("road", "road_left", "road_right", "left", "right")
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _kernel(d, b0, r0, r1, pids, regions, per_piece, flags, consts, t_best, prim):  # pragma: no cover - compiled
+    # per_piece[k]: c, 4 c, a_coef, g; flags[k]: a_coef < 0, g != 0
+    t_min, x0, half_curv, half, inf, minus_half, zero = (
+        consts[0], consts[1], consts[2], consts[3], consts[4], consts[5], consts[6]
+    )  # fmt: skip
+    width = d.shape[2]
+    for r in range(r0, r1):
+        for col in range(width):
+            dx, dz = d[0, r, col], d[2, r, col]
+            dz2 = dz * dz
+            climb = b0[r, col]
+            best = t_best[r, col]
+            won = prim[r, col]
+            for k in range(pids.shape[0]):
+                c, four_c, a_coef, g = per_piece[k, 0], per_piece[k, 1], per_piece[k, 2], per_piece[k, 3]
+                a = a_coef * dz2
+                b = climb - g * dx if flags[k, 1] else climb
+                disc = b * b - four_c * a
+                sq = np.sqrt(disc)
+                q = minus_half * (b + np.copysign(sq, b))
+                if b < zero:
+                    t = c / q
+                else:
+                    t = q / a if flags[k, 0] else inf
+                t = t if t > t_min else inf
+                z = t * dz
+                s = t * dx - (x0 + half_curv * z * z)
+                region = regions[k]
+                if region == 0:
+                    inside = abs(s) <= half
+                elif region == 1:
+                    inside = s < zero and s >= -half
+                elif region == 2:
+                    inside = s >= zero and s <= half
+                elif region == 3:
+                    inside = s < -half
+                else:
+                    inside = s > half
+                if not inside:
+                    t = inf
+                if t < best:
+                    best = t
+                    won = pids[k]
+            t_best[r, col] = best
+            prim[r, col] = won
+
+
+def ground_hits(
+    road: Road,
+    height: float,
+    pieces: list[tuple[int, float, float, str]],
+    d: np.ndarray,
+    b0: np.ndarray,
+    rows: slice,
+    t_best: np.ndarray,
+    prim: np.ndarray,
+    t_min: float,
+) -> None:
+    """Cast the rays of ``rows`` against every ground piece, in order, nearest hit winning.
+
+    Args:
+        road: the road (centre line, slopes).
+        height: the camera's height above the road surface.
+        pieces: ``(id, level, cross slope, region)`` per piece, ``region`` one of :data:`REGIONS`.
+        d: ``(3, H, W)`` ray directions (float32 or float64).
+        b0: ``(H, W)`` the rays' climb relative to the road's profile, ``d_y - slope d_z``.
+        rows: the rows to cast (a slice with step 1).
+        t_best: ``(H, W)`` nearest hit so far, updated in place.
+        prim: ``(H, W)`` int16 primitive ids, updated in place.
+        t_min: hits nearer than this are ignored.
+    """
+    dt = d.dtype
+    per_piece, flags = [], []
+    for _, level, g, _ in pieces:
+        c = height - level + g * road.x0  # geometry.surface_t's Python floats
+        if c <= 0:
+            raise ValueError(f"the camera must be above the surface: height {height} <= level {level - g * road.x0}")
+        a_coef = 0.5 * g * road.curvature - road.vcurve
+        per_piece.append((c, 4.0 * c, a_coef, g))
+        flags.append((a_coef < 0, bool(g)))
+    half = 0.5 * road.width
+    consts = np.array([t_min, road.x0, 0.5 * road.curvature, half, np.inf, -0.5, 0.0], dtype=dt)
+    pids = np.array([p[0] for p in pieces], dtype=np.int16)
+    regions = np.array([REGIONS.index(p[3]) for p in pieces], dtype=np.int8)
+    r0, r1, _ = rows.indices(d.shape[1])
+    _kernel(d, b0, r0, r1, pids, regions, np.array(per_piece, dt), np.array(flags, np.bool_), consts, t_best, prim)
