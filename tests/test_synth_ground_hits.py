@@ -1,14 +1,15 @@
 """The compiled ground pass (synth._ground_hits) against the NumPy formulation it replaced (kept here as the
 reference): first hits of every ground piece, their regions and the nearest-hit update, bit for bit, on random
 roads (crowned, one-sided and flat, curving, sloping, crests and sags, with and without sidewalks), float32 and
-float64, and the camera-below-a-piece error."""
+float64, and the camera-below-a-piece error; the compiled depth / points / lateral offset / ground and curb normals
+(surface_geometry) against raycast's NumPy code for them."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sne_kornia.synth._ground_hits import ground_hits
+from sne_kornia.synth._ground_hits import ground_hits, surface_geometry
 from sne_kornia.synth.camera import Camera, kitti_intrinsics
 from sne_kornia.synth.geometry import T_MIN, ground_pieces
 from sne_kornia.synth.scene import Road, Side
@@ -99,3 +100,49 @@ def test_a_camera_below_a_piece_is_refused():
         ground_hits(
             road, 1.65, pieces, d, d[1], slice(0, 8), np.ones((8, 16), np.float32), np.zeros((8, 16), np.int16), T_MIN
         )
+
+
+def _surface_reference(road, prim, t_best, o, d, n, band):
+    # raycast's NumPy code after the hits, before the compiled pass (depth, points, lateral, _scene_normals).
+    sky = prim == -1
+    depth = np.where(sky, 0.0, t_best).astype(d.dtype)
+    p = o[:, None, None] + depth * d
+    lateral = p[0] - road.centre(p[2])
+    pb, nb, qb = prim[band], n[:, band], p[:, band]
+    ground = ((pb >= 0) & (pb <= 2)) | (pb == 5)
+    g_left, g_right = road.camber
+    g = np.where(pb == 0, g_right, np.where(pb == 5, g_left, 0.0)).astype(p.dtype)
+    gz = (-2.0 * road.vcurve) * qb[2] - road.slope + road.curvature * g * qb[2]
+    inv = 1.0 / np.sqrt(1.0 + g * g + gz * gz)
+    nb[0] = np.where(ground, -g * inv, nb[0])
+    nb[1] = np.where(ground, inv, nb[1])
+    nb[2] = np.where(ground, gz * inv, nb[2])
+    curb = (prim == 3) | (prim == 4)
+    if curb.any():
+        cz = -road.curvature * p[2][curb]
+        inv = 1.0 / np.sqrt(1.0 + cz * cz)
+        nx, nz = inv, cz * inv
+        sign = np.where(nx * d[0][curb] + nz * d[2][curb] > 0, -1.0, 1.0)
+        n[0][curb] = sign * nx
+        n[1][curb] = 0.0
+        n[2][curb] = sign * nz
+    return depth, p, lateral
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_surface_geometry_equals_the_numpy_formulation_bit_for_bit(dtype):
+    rng = np.random.default_rng(5)
+    size = (40, 120)
+    for road in _roads(rng):
+        cam = Camera(kitti_intrinsics(size), size)
+        d = cam.rays(dtype)
+        o = cam.origin.astype(dtype)
+        prim = rng.choice(np.array([-1, 0, 1, 2, 3, 4, 5, 6, 7], np.int16), size=size)
+        t_best = rng.uniform(2.0, 80.0, size).astype(dtype)
+        normals = rng.normal(size=(3, *size)).astype(dtype)  # the objects' normals, to be kept
+        band = slice(int(rng.integers(0, 15)), int(rng.integers(25, 41)))
+        expected_n = normals.copy()
+        expected = _surface_reference(road, prim, t_best, o, d, expected_n, band)
+        got = surface_geometry(road, d, t_best, prim, o, normals, band)
+        for ref, out in zip((*expected, expected_n), (*got, normals)):
+            assert ref.dtype == out.dtype and np.array_equal(ref.view(np.uint8), out.view(np.uint8)), road

@@ -1,5 +1,6 @@
 """The primary rays' hits on the ground pieces (the road's halves, the sides), all pieces in one pass compiled by
-Numba, piece after piece, the nearest hit winning.
+Numba, piece after piece, the nearest hit winning; and, once every hit is known, the depth, world points, lateral
+offsets and the ground's and curbs' normals in another (:func:`surface_geometry`).
 
 A piece is the surface ``Y = ground(Z) + level + g s`` (``g`` its cross slope, ``s = X - centre(Z)`` the lateral
 offset; see :class:`~sne_kornia.synth.scene.Road`) inside its lateral region. Along a ray from the camera at
@@ -111,3 +112,74 @@ def ground_hits(
     regions = np.array([REGIONS.index(p[3]) for p in pieces], dtype=np.int8)
     r0, r1, _ = rows.indices(d.shape[1])
     _kernel(d, b0, r0, r1, pids, regions, np.array(per_piece, dt), np.array(flags, np.bool_), consts, t_best, prim)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _surface_kernel(d, t_best, prim, origin, band0, band1, consts, depth, points, lateral, normals):  # pragma: no cover
+    x0, half_curv, minus_two_vcurve, slope, curv, minus_curv = (
+        consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
+    )  # fmt: skip
+    g_left, g_right, one, zero = consts[6], consts[7], consts[8], consts[9]
+    o0, o1, o2 = origin[0], origin[1], origin[2]
+    height, width = prim.shape
+    for r in range(height):
+        for c in range(width):
+            pid = prim[r, c]
+            dep = zero if pid == -1 else t_best[r, c]
+            x, y, z = d[0, r, c], d[1, r, c], d[2, r, c]
+            p0, p1, p2 = o0 + dep * x, o1 + dep * y, o2 + dep * z
+            depth[r, c] = dep
+            points[0, r, c], points[1, r, c], points[2, r, c] = p0, p1, p2
+            lateral[r, c] = p0 - (x0 + half_curv * p2 * p2)
+            if band0 <= r < band1 and ((pid >= 0 and pid <= 2) or pid == 5):
+                # Gradient of Y - ground(Z) - level - g s(X, Z): (-g, 1, -(slope + 2 vcurve Z) + g curvature Z).
+                g = g_right if pid == 0 else (g_left if pid == 5 else zero)
+                gz = minus_two_vcurve * p2 - slope + curv * g * p2
+                inv = one / np.sqrt(one + g * g + gz * gz)
+                normals[0, r, c], normals[1, r, c], normals[2, r, c] = -g * inv, inv, gz * inv
+            elif pid == 3 or pid == 4:
+                # A curb face: the horizontal normal of the parabolic cylinder, turned towards the camera.
+                cz = minus_curv * p2
+                inv = one / np.sqrt(one + cz * cz)
+                nz = cz * inv
+                sign = -one if inv * x + nz * z > zero else one
+                normals[0, r, c], normals[1, r, c], normals[2, r, c] = sign * inv, zero, sign * nz
+
+
+def surface_geometry(
+    road: Road,
+    d: np.ndarray,
+    t_best: np.ndarray,
+    prim: np.ndarray,
+    origin: np.ndarray,
+    normals: np.ndarray,
+    band: slice,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From the nearest hits: the depth (0 on sky), the world points, the lateral offset ``X - centre(Z)``, and
+    the normals of the ground pieces (looked for in the rows ``band`` only, where they were cast) and of the curbs,
+    written into ``normals`` (the objects' are already there).
+
+    Args:
+        road: the road.
+        d: ``(3, H, W)`` ray directions.
+        t_best: ``(H, W)`` the nearest hit's ``t`` (camera depth).
+        prim: ``(H, W)`` int16 primitive ids (``-1`` sky, ground pieces 0-2 and 5, curbs 3 and 4).
+        origin: ``(3,)`` the camera centre, of ``d``'s dtype.
+        normals: ``(3, H, W)`` updated in place.
+        band: the rows the ground was cast in.
+
+    Returns:
+        ``depth`` ``(H, W)``, ``points`` ``(3, H, W)``, ``lateral`` ``(H, W)``, of ``d``'s dtype.
+    """
+    dt = d.dtype
+    g_left, g_right = road.camber
+    consts = np.array(
+        [road.x0, 0.5 * road.curvature, -2.0 * road.vcurve, road.slope, road.curvature, -road.curvature]
+        + [g_left, g_right, 1.0, 0.0],
+        dtype=dt,
+    )
+    depth, lateral = np.empty(prim.shape, dt), np.empty(prim.shape, dt)
+    points = np.empty(d.shape, dt)
+    band0, band1, _ = band.indices(prim.shape[0])
+    _surface_kernel(d, t_best, prim, origin, band0, band1, consts, depth, points, lateral, normals)
+    return depth, points, lateral

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sne_kornia.normals.primitives import Box, Cylinder, quadratic_roots
-from sne_kornia.synth._ground_hits import ground_hits
+from sne_kornia.synth._ground_hits import ground_hits, surface_geometry
 from sne_kornia.synth._hits import ball_hits, box_hits, cylinder_hits
 from sne_kornia.synth._shadow_hits import shadow_hits
 from sne_kornia.synth.camera import Camera
@@ -222,41 +222,9 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
         t, normal = shape.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
         _update(sub_t, prim[r0:r1, c0:c1], t, pid, normals[:, r0:r1, c0:c1], normal)
 
-    sky = prim == PRIM_SKY
-    depth = np.where(sky, 0.0, t_best).astype(d.dtype)
-    points = o[:, None, None] + depth * d
-    lateral = points[0] - road.centre(points[2])
-    _scene_normals(scene, prim, points, d, normals, band)
+    depth, points, lateral = surface_geometry(road, d, t_best, prim, o, normals, band)
     semantic = _semantics(scene, objects, rects, prim, lateral)
     return Hits(depth=depth, prim=prim, semantic=semantic, points=points, normals=normals, lateral=lateral)
-
-
-def _scene_normals(
-    scene: Scene, prim: np.ndarray, p: np.ndarray, d: np.ndarray, n: np.ndarray, band: slice = slice(None)
-) -> None:
-    """Fill the normals of the ground pieces and curbs into ``n`` (objects' are already there); ground is only
-    looked for in the rows ``band`` (where :func:`raycast` cast the ground)."""
-    road = scene.road
-    pb, nb, qb = prim[band], n[:, band], p[:, band]
-    ground = ((pb >= PRIM_ROAD_RIGHT) & (pb <= PRIM_RIGHT_SIDE)) | (pb == PRIM_ROAD_LEFT)
-    # Gradient of Y - ground(Z) - level - g s(X, Z): (-g, 1, -(slope + 2 vcurve Z) + g curvature Z); it always
-    # faces the camera, which sees every piece from above.
-    g_left, g_right = road.camber
-    g = np.where(pb == PRIM_ROAD_RIGHT, g_right, np.where(pb == PRIM_ROAD_LEFT, g_left, 0.0)).astype(p.dtype)
-    gz = (-2.0 * road.vcurve) * qb[2] - road.slope + road.curvature * g * qb[2]
-    inv = 1.0 / np.sqrt(1.0 + g * g + gz * gz)
-    nb[0] = np.where(ground, -g * inv, nb[0])
-    nb[1] = np.where(ground, inv, nb[1])
-    nb[2] = np.where(ground, gz * inv, nb[2])
-    curb = (prim == PRIM_LEFT_CURB) | (prim == PRIM_RIGHT_CURB)
-    if curb.any():
-        cz = -road.curvature * p[2][curb]
-        inv = 1.0 / np.sqrt(1.0 + cz * cz)
-        nx, nz = inv, cz * inv
-        sign = np.where(nx * d[0][curb] + nz * d[2][curb] > 0, -1.0, 1.0)
-        n[0][curb] = sign * nx
-        n[1][curb] = 0.0
-        n[2][curb] = sign * nz
 
 
 def _semantics(scene: Scene, objects: list, rects: list, prim: np.ndarray, lateral: np.ndarray) -> np.ndarray:
