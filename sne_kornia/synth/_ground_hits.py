@@ -43,6 +43,8 @@ def _kernel(d, b0, r0, r1, pids, regions, per_piece, flags, consts, t_best, prim
                 c, four_c, a_coef, g = per_piece[k, 0], per_piece[k, 1], per_piece[k, 2], per_piece[k, 3]
                 a = a_coef * dz2
                 b = climb - g * dx if flags[k, 1] else climb
+                if b >= zero and not flags[k, 0]:
+                    continue  # a rising ray, a surface not curving up to it: t = inf, nothing to update
                 disc = b * b - four_c * a
                 sq = np.sqrt(disc)
                 q = minus_half * (b + np.copysign(sq, b))

@@ -320,11 +320,13 @@ def ball_hits(
 
 
 def warm_up(dtype: type = np.float32) -> None:
-    """Compile (or load from Numba's cache) the kernels of this module and of
-    :mod:`~sne_kornia.synth._shadow_hits` for ``dtype``, on a 2x2 image: the fork server of the generator's
+    """Compile (or load from Numba's cache) the kernels of this module, :mod:`~sne_kornia.synth._shadow_hits`
+    and :mod:`~sne_kornia.synth._ground_hits` for ``dtype``, on a 2x2 image: the fork server of the generator's
     workers does it once, so that the workers forked from it do not each load them (about 0.35 s apiece)."""
+    from sne_kornia.synth._ground_hits import ground_hits, surface_geometry
     from sne_kornia.synth._shadow_hits import shadow_hits
-    from sne_kornia.synth.scene import Ball
+    from sne_kornia.synth.geometry import T_MIN, ground_pieces
+    from sne_kornia.synth.scene import Ball, Road, Side
 
     shapes = (
         Box((0.0, 0.0, 5.0), (1.0, 1.0, 1.0)),
@@ -338,3 +340,7 @@ def warm_up(dtype: type = np.float32) -> None:
         hits(shape, np.zeros(3, dtype), d, (0, 2, 0, 2), t_best, prim, normals, 6, 1e-4)
         out = np.zeros((2, 2), bool)
         shadow_hits(shape, d, d, candidates, out, (0, 2, 0, 2), [-9.0] * 3, [9.0] * 3, np.ones(3, dtype), 1e-4)
+    road = Road(7.0, 0.0, 0.001, 0.01, 0.0, Side(True, 0.15, 2.0), Side(False), camber=(0.02, -0.02))
+    t_best, prim, normals = np.full((2, 2), 9.0, dtype), np.zeros((2, 2), np.int16), np.zeros((3, 2, 2), dtype)
+    ground_hits(road, 1.65, ground_pieces(road), d, d[1], slice(0, 2), t_best, prim, T_MIN)
+    surface_geometry(road, d, t_best, prim, np.zeros(3, dtype), normals, slice(0, 2))
