@@ -23,8 +23,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import write_section  # noqa: E402
-
 from sne_kornia.kitti.ground_truth import encode_kitti_gt
 from sne_kornia.synth import generate_dataset, generate_frame
 from sne_kornia.synth.appearance import shade
@@ -194,14 +192,21 @@ def main() -> None:
             + (
                 "**met**."
                 if auto >= TARGET_FPS
-                else f"**not met**: {auto:.1f} frames/s is {auto / TARGET_FPS:.0%} of it. Writing costs "
-                f"{1000.0 / one_cpu:.0f} CPU ms per frame end to end (generation {sum(stages.values()):.0f}), so "
-                f"{cpus} idle CPUs would give at most {cpus * one_cpu:.1f} frames/s; the rest is the load of the "
-                "other jobs on the machine."
+                else f"**not met**: {auto:.1f} frames/s is {auto / TARGET_FPS:.0%} of it. One process writes a "
+                f"frame in {1000.0 / one_cpu:.0f} CPU ms (generation {sum(stages.values()):.0f}, the three PNGs "
+                f"{default_ms:.0f}), so {cpus} CPUs give at most {cpus * one_cpu:.1f} frames/s; generation alone "
+                f"reaches {par:.1f} with {cpus} workers. The files must stay byte for byte those of generator "
+                "version 2 (the comparison's data are keyed by their digest), which fixes the PNG encoder's "
+                "settings and every rounding of the renderer."
             ),
         ]
     )
     if not args.no_write:
+        # Imported here, not at the top: _report imports torch, and every worker process the generator starts
+        # imports this script again (multiprocessing's fork server and spawn re-import the main module), which
+        # would cost each of them the 2 s of torch's import.
+        from _report import write_section
+
         write_section("synth", "Synthetic road scenes (sne_kornia.synth)", body, script="bench/bench_synth.py")
     else:
         print(body)
