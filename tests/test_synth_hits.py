@@ -172,11 +172,11 @@ def test_compiled_shadow_tests_equal_the_numpy_path(dtype):
 
 def test_warm_up_compiles_every_kernel_for_the_generators_dtype():
     # What the workers' fork server runs once (synth._worker): afterwards no kernel has to compile or load.
-    from sne_kornia.synth import _ground_hits, _hits, _shadow_hits
+    from sne_kornia.synth import _ground_hits, _hits, _shadow_hits, _tone
 
     _hits.warm_up(np.float32)
     kernels = (_hits._kernel, _hits._cylinder_kernel, _hits._ball_kernel)
     kernels += (_shadow_hits._box_kernel, _shadow_hits._cylinder_kernel, _shadow_hits._ball_kernel)
-    kernels += (_ground_hits._kernel, _ground_hits._surface_kernel)
+    kernels += (_ground_hits._kernel, _ground_hits._surface_kernel, _tone._kernel)
     for kernel in kernels:
         assert any(str(sig[0]).startswith("array(float32") for sig in kernel.signatures), kernel

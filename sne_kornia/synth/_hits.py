@@ -320,11 +320,13 @@ def ball_hits(
 
 
 def warm_up(dtype: type = np.float32) -> None:
-    """Compile (or load from Numba's cache) the kernels of this module, :mod:`~sne_kornia.synth._shadow_hits`
-    and :mod:`~sne_kornia.synth._ground_hits` for ``dtype``, on a 2x2 image: the fork server of the generator's
-    workers does it once, so that the workers forked from it do not each load them (about 0.35 s apiece)."""
+    """Compile (or load from Numba's cache) the kernels of this module, :mod:`~sne_kornia.synth._shadow_hits`,
+    :mod:`~sne_kornia.synth._ground_hits` (for ``dtype``) and :mod:`~sne_kornia.synth._tone`, on a 2x2 image: the
+    fork server of the generator's workers does it once, so that the workers forked from it do not each load them
+    (about 0.35 s apiece)."""
     from sne_kornia.synth._ground_hits import ground_hits, surface_geometry
     from sne_kornia.synth._shadow_hits import shadow_hits
+    from sne_kornia.synth._tone import tone
     from sne_kornia.synth.geometry import T_MIN, ground_pieces
     from sne_kornia.synth.scene import Ball, Road, Side
 
@@ -344,3 +346,5 @@ def warm_up(dtype: type = np.float32) -> None:
     t_best, prim, normals = np.full((2, 2), 9.0, dtype), np.zeros((2, 2), np.int16), np.zeros((3, 2, 2), dtype)
     ground_hits(road, 1.65, ground_pieces(road), d, d[1], slice(0, 2), t_best, prim, T_MIN)
     surface_geometry(road, d, t_best, prim, np.zeros(3, dtype), normals, slice(0, 2))
+    img, plane = np.zeros((2, 2, 3), np.float32), np.zeros((2, 2), np.float32)
+    tone(img, img, candidates, plane, np.zeros(3, np.float32), img, plane, 1.0, img)

@@ -14,6 +14,7 @@ import functools
 import cv2
 import numpy as np
 
+from sne_kornia.synth._tone import tone
 from sne_kornia.synth.geometry import PRIM_FIRST_OBJECT, Hits, shadowed
 from sne_kornia.synth.scene import Scene, SemanticClass
 
@@ -284,24 +285,15 @@ def shade(scene: Scene, hits: Hits, rng: np.random.Generator, rays: np.ndarray |
             rgb_band *= _channels(np.float32(1.0) - fresnel)
             rgb_band += cv2.merge([fresnel * np.float32(c) for c in lt.sky_horizon])
     sky_rgb, glare = _sky_and_glare(scene, d)
-    rgb = cv2.copyTo(sky_rgb, sky.view(np.uint8), rgb)
     fog = np.exp(np.float32(-lt.fog_density) * np.where(sky, np.float32(500.0), depth))
     fog_col = (lt.fog_color * (0.3 + 0.7 * min(1.0, float(lt.ambient.mean()) * 1.5))).astype(np.float32)
-    tint = (*fog_col.tolist(), 0.0)  # OpenCV's per-channel scalar (exact: float32 values)
-    rgb = cv2.add(cv2.multiply(cv2.subtract(rgb, tint), _channels(fog)), tint)  # rgb * fog + fog_col * (1 - fog)
-    if glare is not None:
-        rgb += glare
-
-    if lt.rain > 0:
-        rgb += _channels(rain_streaks(cam.size, rng, lt.rain))
-    rgb *= np.float32(lt.exposure)
-    rgb = cv2.divide(rgb, rgb * np.float32(0.15) + np.float32(1.0))  # soft shoulder before the clip
-    rgb = cv2.sqrt(np.clip(rgb, 0.0, 1.0))  # gamma 2
+    rain = rain_streaks(cam.size, rng, lt.rain) if lt.rain > 0 else None
     # Sensor grain: uniform with the wanted std (cheaper to draw than Gaussian), plus coarse colour noise.
     grain = (rng.random((h, w), dtype=np.float32) - np.float32(0.5)) * np.float32(lt.noise * np.sqrt(12.0))
     chroma = cv2.resize(rng.standard_normal((h // 4 + 1, w // 4 + 1, 3), dtype=np.float32), (w, h))
     chroma *= np.float32(0.3 * lt.noise)
     chroma += _channels(grain)
-    rgb += chroma
+    # Sky, fog, glare, rain, exposure, a soft shoulder before the clip, gamma 2, then the noise: one pass.
+    rgb = tone(rgb, sky_rgb, sky, fog, fog_col, glare, rain, float(np.float32(lt.exposure)), chroma)
     rgb = cv2.GaussianBlur(rgb, (3, 3), 0.6)
     return np.clip(rgb, 0.0, 1.0)
