@@ -18,8 +18,9 @@ Everything is imported on first use, torch included (``import sne_kornia`` is in
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from sne_kornia._lazy import lazy_names
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time they load on first use (see __getattr__)
     from sne_kornia.normals.estimate import SNE, estimate_normals
@@ -37,16 +38,5 @@ _NAMES = {
 __all__ = ["SNE", "estimate_normals", "with_sne", "__version__", *_LAZY]
 
 
-def __getattr__(name: str):
-    # Lazy submodules keep `import sne_kornia` light (no OpenCV, matplotlib or data code until asked for).
-    if name in _NAMES:
-        value = getattr(importlib.import_module(_NAMES[name]), name)
-        globals()[name] = value  # later lookups skip __getattr__
-        return value
-    if name in _LAZY:
-        return importlib.import_module(f"sne_kornia.{name}")
-    raise AttributeError(f"module 'sne_kornia' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+# Lazy submodules keep `import sne_kornia` light (no OpenCV, matplotlib or data code until asked for).
+__getattr__, __dir__ = lazy_names(__name__, _NAMES, globals())

@@ -1,6 +1,6 @@
-"""Packages that load their names on first use (sne_kornia, normals, kitti, io): every exported name resolves to
-the object of its module, submodules are reachable as attributes, and an unknown name is an AttributeError that
-names the package."""
+"""Packages that load their names on first use (sne_kornia, normals, kitti, io, through sne_kornia._lazy): every
+exported name resolves to the object of its module, submodules are reachable as attributes, and an unknown name is
+an AttributeError that names the package."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def test_submodules_are_attributes():
     assert sne_kornia.kitti.submission is importlib.import_module("sne_kornia.kitti.submission")
 
 
-@pytest.mark.parametrize("package", PACKAGES[1:])
+@pytest.mark.parametrize("package", PACKAGES)
 def test_unknown_name_is_an_attribute_error(package):
     with pytest.raises(AttributeError, match=f"module '{package}' has no attribute 'no_such_name'"):
         operator.attrgetter("no_such_name")(importlib.import_module(package))

@@ -29,8 +29,9 @@ OpenCV is imported on first use of an image reader or writer, so ``import sne_ko
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from sne_kornia._lazy import lazy_names
 
 from .arrays import read_array, write_array
 from .calib import camera_matrix_from_calib, read_camera_matrix, read_kitti_calib, write_kitti_calib
@@ -78,15 +79,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    if name in _TENSORS:
-        value = getattr(importlib.import_module(f"{__name__}.tensors"), name)
-        globals()[name] = value  # later lookups skip __getattr__
-        return value
-    if name == "tensors":
-        return importlib.import_module(f"{__name__}.tensors")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, dict.fromkeys(_TENSORS, f"{__name__}.tensors"), globals())

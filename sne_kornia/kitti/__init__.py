@@ -17,9 +17,9 @@ are read by :func:`sne_kornia.io.read_kitti_calib`.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from typing import TYPE_CHECKING
+
+from sne_kornia._lazy import lazy_names
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time they load on first use (see __getattr__)
     from .bev import INTERPOLATIONS, KITTI_BEV_GRID, BevGrid, BirdsEyeView, road_to_image_homography, to_bev
@@ -76,15 +76,6 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    if name in _MODULES:
-        value = getattr(importlib.import_module(f"{__name__}.{_MODULES[name]}"), name)
-        globals()[name] = value  # later lookups skip __getattr__
-        return value
-    if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
-        return importlib.import_module(f"{__name__}.{name}")  # a submodule, as an eager package would have it
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(
+    __name__, {name: f"{__name__}.{module}" for name, module in _MODULES.items()}, globals()
+)

@@ -25,9 +25,9 @@ Example:
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from typing import TYPE_CHECKING
+
+from sne_kornia._lazy import lazy_names
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time they load on first use (see __getattr__)
     from sne_kornia.normals.estimate import (
@@ -74,15 +74,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    if name in _NAMES:
-        value = getattr(importlib.import_module(_NAMES[name]), name)
-        globals()[name] = value  # later lookups skip __getattr__
-        return value
-    if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
-        return importlib.import_module(f"{__name__}.{name}")  # a submodule, as an eager package would have it
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _NAMES, globals())

@@ -164,6 +164,35 @@ def _fmax(x, y):  # pragma: no cover - compiled
     return y if x < y else x
 
 
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def quadratic_roots(qa, qb, qc):  # pragma: no cover - compiled
+    """:func:`sne_kornia.normals.primitives.quadratic_roots` for one pixel: both roots, sorted, ``inf`` for none."""
+    disc = qb * qb - 4.0 * qa * qc
+    sq = np.sqrt(disc if (disc > 0.0 or np.isnan(disc)) else 0.0)  # np.maximum(disc, 0.0) keeps a NaN
+    q = -0.5 * (qb + np.copysign(sq, qb))
+    ra = q / qa
+    rb = qc / q
+    lo, hi = _fmin(ra, rb), _fmax(ra, rb)
+    bad = disc < 0.0 or np.isnan(lo)
+    return (np.inf if bad else lo), (np.inf if (bad or np.isnan(hi)) else hi)
+
+
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def cap_hit(s_cap, s0, oa, safe, w0, w1, w2, x0, x1, x2, a0, a1, a2, rr):  # pragma: no cover - compiled
+    """The cap test of :meth:`~sne_kornia.normals.primitives.Cylinder.intersect` for one ray: ``t`` of the cap's
+    plane (``s_cap`` along the axis) and whether the ray meets the cap's disc there (``w``: the origin relative to
+    the base, ``x`` the direction, ``a`` the axis, ``rr`` the radius squared, ``safe``: the direction along the
+    axis kept off 0)."""
+    t = (s_cap - oa) / safe
+    finite = np.isfinite(t)
+    tt = t if finite else 0.0
+    lift = s_cap - s0
+    e0 = w0 + tt * x0 - lift * a0
+    e1 = w1 + tt * x1 - lift * a1
+    e2 = w2 + tt * x2 - lift * a2
+    return t, finite and (e0 * e0 + e1 * e1 + e2 * e2) <= rr
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cylinder_kernel(d, r0, r1, c0, c1, axis, flags, scalars, t_best, prim, normals, pid, scratch):  # pragma: no cover
     # scalars: w (3), w_perp (3), oa, qc, s0, s1, radius^2, t_min, farther, only_farther, capped, tiny
@@ -183,18 +212,7 @@ def _cylinder_kernel(d, r0, r1, c0, c1, axis, flags, scalars, t_best, prim, norm
             dp2 = x2 - da * a2 if a2 != 0.0 else x2
             qa = dp0 * dp0 + dp1 * dp1 + dp2 * dp2
             qb = 2.0 * (wp0 * dp0 + wp1 * dp1 + wp2 * dp2)
-            # primitives.quadratic_roots
-            disc = qb * qb - 4.0 * qa * qc
-            sq = np.sqrt(disc if (disc > 0.0 or np.isnan(disc)) else 0.0)
-            q = -0.5 * (qb + np.copysign(sq, qb))
-            ra = q / qa
-            rb = qc / q
-            lo, hi = _fmin(ra, rb), _fmax(ra, rb)
-            bad = disc < 0.0 or np.isnan(lo)
-            if bad:
-                lo = inf
-            if bad or np.isnan(hi):
-                hi = inf
+            lo, hi = quadratic_roots(qa, qb, qc)
             best = inf
             n0 = n1 = n2 = 0.0
             for side in range(2 if capped else 1):
@@ -210,14 +228,8 @@ def _cylinder_kernel(d, r0, r1, c0, c1, axis, flags, scalars, t_best, prim, norm
                 for end in range(2):
                     s_cap, outward = (s0, -1.0) if end == 0 else (s1, 1.0)
                     safe = da if not abs(da) < tiny else (-tiny if da < 0.0 else tiny)
-                    t = (s_cap - oa) / safe
-                    finite = np.isfinite(t)
-                    tt = t if finite else 0.0
-                    lift = s_cap - s0
-                    e0 = w0 + tt * x0 - lift * a0
-                    e1 = w1 + tt * x1 - lift * a1
-                    e2 = w2 + tt * x2 - lift * a2
-                    if t > t_min and (e0 * e0 + e1 * e1 + e2 * e2) <= rr and finite and t < best:
+                    t, on_disc = cap_hit(s_cap, s0, oa, safe, w0, w1, w2, x0, x1, x2, a0, a1, a2, rr)
+                    if t > t_min and on_disc and t < best:
                         best = t
                         n0, n1, n2 = a0 * outward, a1 * outward, a2 * outward
             scratch[0] = best  # rounded to the rays' dtype, as the NumPy path's astype

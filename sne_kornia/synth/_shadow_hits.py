@@ -14,7 +14,7 @@ import numba
 import numpy as np
 
 from sne_kornia.normals.primitives import Box, Cylinder, _dot, _safe, _unit, _vec
-from sne_kornia.synth._hits import _coefficients, _dot3, _fmax, _fmin
+from sne_kornia.synth._hits import _coefficients, _dot3, cap_hit, quadratic_roots
 
 if TYPE_CHECKING:
     from sne_kornia.synth.scene import Ball
@@ -70,17 +70,7 @@ def _cylinder_kernel(ls, origins, candidates, out, r0, r1, c0, c1, bounds, axis,
             wp2 = w2 - wa * a2 if a2 != 0.0 else w2
             qb = 2.0 * (wp0 * dp0 + wp1 * dp1 + wp2 * dp2)
             qc = (wp0 * wp0 + wp1 * wp1 + wp2 * wp2) - rr
-            disc = qb * qb - 4.0 * qa * qc
-            sq = np.sqrt(disc if (disc > 0.0 or np.isnan(disc)) else 0.0)
-            q = -0.5 * (qb + np.copysign(sq, qb))
-            ra = q / qa
-            rb = qc / q
-            lo, hi = _fmin(ra, rb), _fmax(ra, rb)
-            bad = disc < 0.0 or np.isnan(lo)
-            if bad:
-                lo = inf
-            if bad or np.isnan(hi):
-                hi = inf
+            lo, hi = quadratic_roots(qa, qb, qc)
             best = inf
             for side in range(2 if capped else 1):
                 t = lo if side == 0 else hi
@@ -90,14 +80,8 @@ def _cylinder_kernel(ls, origins, candidates, out, r0, r1, c0, c1, bounds, axis,
             if capped:
                 for end in range(2):
                     s_cap = s0 if end == 0 else s1
-                    t = (s_cap - oa) / safe
-                    finite = np.isfinite(t)
-                    tt = t if finite else 0.0
-                    lift = s_cap - s0
-                    e0 = w0 + tt * d0 - lift * a0
-                    e1 = w1 + tt * d1 - lift * a1
-                    e2 = w2 + tt * d2 - lift * a2
-                    if t > t_min and (e0 * e0 + e1 * e1 + e2 * e2) <= rr and finite and t < best:
+                    t, on_disc = cap_hit(s_cap, s0, oa, safe, w0, w1, w2, d0, d1, d2, a0, a1, a2, rr)
+                    if t > t_min and on_disc and t < best:
                         best = t
             scratch[0] = best  # rounded to the inputs' dtype, as the NumPy path's astype
             if np.isfinite(scratch[0]):
