@@ -298,6 +298,28 @@ def test_workers_give_identical_files(tmp_path):
             assert p.read_bytes() == (b / "training" / sub / p.name).read_bytes(), p
 
 
+@pytest.mark.parametrize("guarded", [False, True])
+def test_a_script_without_a_main_guard_fails_instead_of_hanging(tmp_path, guarded):
+    # Workers import the calling script again; unguarded, its call starts workers from workers, which fail as they
+    # start. A multiprocessing.Pool replaced them for ever (the caller hung); the executor fails with the reason.
+    import subprocess
+    import sys
+
+    body = f"generate_dataset({str(tmp_path / 'ds')!r}, n=2, size=(16, 48), workers=2, progress=False)"
+    script = tmp_path / "make_data.py"
+    script.write_text(
+        "from sne_kornia.synth import generate_dataset\n"
+        + (f'if __name__ == "__main__":\n    {body}\n' if guarded else f"{body}\n")
+    )
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    if guarded:
+        assert run.returncode == 0, run.stderr
+        assert len(list((tmp_path / "ds" / "training" / "image_2").iterdir())) == 2
+    else:
+        assert run.returncode != 0
+        assert "RuntimeError" in run.stderr and 'if __name__ == "__main__":' in run.stderr, run.stderr[-2000:]
+
+
 def test_extras_are_written_and_readable(tmp_path):
     from sne_kornia.io import read_array, read_normals_u16
 

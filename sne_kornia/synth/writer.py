@@ -7,6 +7,8 @@ import json
 import multiprocessing as mp
 import os
 from collections.abc import Iterator
+from concurrent import futures
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -228,9 +230,10 @@ def generate_dataset(
             Off by default; the other files are the same either way.
         workers: processes generating and writing frames in parallel; ``None``: every CPU this process may
             use (:func:`usable_cpus`), or 1 when the whole data set is smaller than about
-            :data:`PARALLEL_MIN_PIXELS` pixels (the workers' start costs seconds: their first process imports
-            torch; see :func:`start_method`).
-            The files do not depend on it.
+            :data:`PARALLEL_MIN_PIXELS` pixels (the workers' start costs about a second; see
+            :func:`start_method`). The files do not depend on it. Every worker imports the calling script again,
+            so a script calling this at its top level must do so under ``if __name__ == "__main__":`` (where it
+            does not, the call raises a ``RuntimeError`` that says so).
         overwrite: allow a non-empty ``out``; files of a previous synthetic data set listed in its
             ``meta.json`` are removed first, nothing else is deleted.
         progress: show a tqdm progress bar.
@@ -319,8 +322,23 @@ def _one_thread() -> None:
 
 
 def _map(jobs: list[_Job], workers: int) -> Iterator[dict[str, Any]]:
+    """The jobs' records in order, from ``workers`` processes.
+
+    A process pool, not a ``multiprocessing.Pool``: where a worker dies while it starts, a ``Pool`` starts another
+    in its place for ever and the caller hangs; the executor fails, and the error says the likely reason.
+    """
     if workers == 1 or len(jobs) == 1:
         yield from map(_run_job, jobs)
         return
-    with start_method().Pool(min(workers, len(jobs)), initializer=_one_thread) as pool:
-        yield from pool.imap(_run_job, jobs, chunksize=1)
+    pool = futures.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=start_method(), initializer=_one_thread)
+    try:
+        yield from pool.map(_run_job, jobs)
+    except BrokenProcessPool as err:
+        raise RuntimeError(
+            f"a worker process of generate_dataset ended abruptly ({err}). Each worker imports the calling script "
+            'again: a script that generates data at its top level must do so under `if __name__ == "__main__":` '
+            "(see the multiprocessing guide, 'safe importing of the main module'); otherwise the worker was killed, "
+            "perhaps for lack of memory. workers=1 generates in this process."
+        ) from err
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)  # a caller that stops early does not wait for the rest
