@@ -6,12 +6,13 @@ only that, so benchmarks can be re-run one at a time (and at once) without clobb
 
 from __future__ import annotations
 
-import platform
 from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
 from filelock import FileLock
+
+from sne_kornia.engine.host import cpu_name
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 HEADER = "# Benchmarks\n\nEach section is written by the script named in it; re-run it to refresh the numbers.\n"
@@ -19,14 +20,7 @@ HEADER = "# Benchmarks\n\nEach section is written by the script named in it; re-
 
 def machine() -> str:
     """A one-line description of where the numbers came from."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()  # with its family and model: VMs of one model name differ by 2x in speed here
     gpu = f", GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""
     return f"{cpu}, {torch.get_num_threads()} threads{gpu}; torch {torch.__version__}"
 

@@ -177,7 +177,7 @@ def test_study_runs_caches_resumes_and_reports(tmp_path, monkeypatch, capsys):
                  for s in ("depth", "sne-depth")) / 3600  # fmt: skip
     assert f"| 4 | {unet_h:.2f} |" in text
     # ... and which machine trained them (a study may span sittings on different machines)
-    from sne_kornia.engine.comparison.cells import cpu_name
+    from sne_kornia.engine.host import cpu_name
 
     assert {c["cpu"] for c in cells} == {f"{cpu_name()}, {os.cpu_count()} CPUs"}
     assert f"Cells trained on: {cpu_name()}, {os.cpu_count()} CPUs (4 cells);" in text

@@ -26,6 +26,7 @@ from typing import Any
 
 from filelock import FileLock, Timeout
 
+from ..host import cpu_name, machine_name
 from .profiles import COUNTERPART, Profile
 
 __all__ = [
@@ -283,24 +284,6 @@ def cell_predictions(run_dir: Path, samples: dict[str, dict[str, Any]], model=No
         cv2.imwrite(str(tmp), masks[tag].astype("uint8") * 255, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         os.replace(tmp, path)
     return masks
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` says."""
-    import platform
-
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def machine_name() -> str:
-    """This machine as a cell's record names it: ``"<CPU model>, <n> CPUs"``."""
-    return f"{cpu_name()}, {os.cpu_count()} CPUs"
 
 
 def cell_dir(out: Path, cell: Cell, key: str) -> Path:
