@@ -60,7 +60,7 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
         "--amp",
         choices=("auto", "bf16", "fp16", "off"),
         default=None,
-        help="mixed precision on CUDA (default auto; the CPU always runs float32)",
+        help="mixed precision (default auto: bf16 or fp16 on CUDA, float32 on the CPU; bf16 also on the CPU)",
     )
     p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None)
     p.add_argument(

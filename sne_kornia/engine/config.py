@@ -100,7 +100,8 @@ class TrainConfig:
             shared layers, same data order). ``None``: the network's own initialisation.
         compile: ``torch.compile`` the network for training (the first steps are slower while it compiles).
         augment: random augmentation of training batches (on the device).
-        amp: ``auto`` (bf16 where the GPU supports it, else fp16; off on CPU), ``bf16``, ``fp16`` or ``off``.
+        amp: ``auto`` (bf16 where the GPU supports it, else fp16; float32 on the CPU), ``bf16`` (on the CPU too),
+            ``fp16`` (float32 on the CPU) or ``off``; see :func:`~sne_kornia.engine.precision.autocast_for`.
         channels_last: ``None`` = on for CUDA.
         sync_bn: under DDP, synchronise BatchNorm statistics across processes (worth it for small per-process
             batches; off by default as it costs a collective per BatchNorm layer).
