@@ -3,8 +3,8 @@
 Each network of the ``cpu`` comparison profile is trained for a few steps through the engine's own pieces
 (:class:`~sne_kornia.engine.Trainer`: its loader, augmentation, model, loss and optimiser) on generated frames,
 and each stage is timed on its own; ``images/s`` is a whole step. The RoadSeg-18 SNE-RGBD step is also timed at
-the issue's sizes (192x640 batch 2, 384x1248 batch 1) eager / channels-last / ``torch.compile``, with its peak
-memory (resident set, CPU).
+the issue's sizes (192x640 batch 2, 384x1248 batch 1) eager / channels-last / ``torch.compile`` in float32, and
+with ``--amp bf16``'s CPU autocast (alone and channels-last), with its peak memory (resident set, CPU).
 
     python bench/bench_train_step.py                  # every network of the cpu profile, and RoadSeg-18 sizes
     python bench/bench_train_step.py --quick          # two networks, two steps
@@ -32,6 +32,7 @@ from sne_kornia.engine.comparison import get_profile, prepare_data, study_datase
 from sne_kornia.engine.comparison.cells import Cell, cell_config  # noqa: E402
 from sne_kornia.engine.distributed import init_distributed  # noqa: E402
 from sne_kornia.engine.loaders import to_device  # noqa: E402
+from sne_kornia.engine.precision import autocast_for  # noqa: E402
 from sne_kornia.engine.trainer import Trainer, freespace_loss  # noqa: E402
 
 STAGES = ("data", "augment", "sne", "forward", "backward", "optimiser")
@@ -103,11 +104,17 @@ def network_table(nets: list[str], steps: int, out: Path) -> str:
     return "\n".join(lines)
 
 
+#: The training step's variants: float32 (eager, channels-last, compiled), and the opt-in mixed precision of
+#: ``--amp bf16`` (bfloat16 convolutions under CPU autocast; its numbers differ from float32 in the last digits).
+VARIANTS = ("eager", "channels-last", "compile", "bf16", "channels-last + bf16")
+
+
 def roadseg_sizes(steps: int, quick: bool) -> str:
     import zoo
 
     sizes = [((192, 640), 2), ((384, 1248), 1)] if not quick else [((64, 224), 2)]
     lines = ["| Size | Batch | Variant | s / step | peak RSS (GiB) |", "|---|---:|---|---:|---:|"]
+    best: dict[tuple[tuple[int, int], str], float] = {}
     for (h, w), b in sizes:
         K = torch.tensor([[721.5 * w / 1242, 0, w / 2], [0, 721.5 * h / 375, h / 2], [0, 0, 1]])
         g = torch.Generator().manual_seed(0)
@@ -117,11 +124,12 @@ def roadseg_sizes(steps: int, quick: bool) -> str:
             "camera_matrix": K.expand(b, 3, 3),
             "label": torch.randint(0, 2, (b, h, w), generator=g),
         }
-        for variant in ("eager", "channels-last", "compile"):
+        for variant in VARIANTS:
             torch.manual_seed(0)
             model = zoo.create_model("roadseg", setup="sne-rgbd", backbone="resnet18")
             x = dict(batch)
-            if variant == "channels-last":
+            amp, _ = autocast_for(torch.device("cpu"), "bf16" if "bf16" in variant else "off")
+            if variant.startswith("channels-last"):
                 model = model.to(memory_format=torch.channels_last)
                 x = {k: (v.contiguous(memory_format=torch.channels_last) if v.ndim == 4 else v) for k, v in x.items()}
             if variant == "compile":
@@ -137,7 +145,8 @@ def roadseg_sizes(steps: int, quick: bool) -> str:
             try:
                 for i in range(steps + 1):
                     t = time.perf_counter()
-                    loss = freespace_loss(step_model(x), x["label"])
+                    with amp:
+                        loss = freespace_loss(step_model(x), x["label"])
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     opt.step()
@@ -150,7 +159,35 @@ def roadseg_sizes(steps: int, quick: bool) -> str:
             rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
             lines.append(f"| {h}x{w} | {b} | {variant} | {min(times):.2f} | {rss:.1f} |")
             print(lines[-1], flush=True)
-    return "\n".join(lines)
+            best[(h, w), variant] = min(times)
+    return "\n".join(lines) + "\n\n" + target_lines(best)
+
+
+#: Our eager step against the authors' RoadSeg-18 (SNE-RGBD, forward + backward), measured side by side on the
+#: machine of issue 13: faster by these ratios (three runs at 192x640; one at 384x1248). Their code is not here.
+AUTHORS_RATIO = {(192, 640): (1.04, 1.27), (384, 1248): (1.17, 1.17)}
+
+
+def target_lines(best: dict[tuple[tuple[int, int], str], float]) -> str:
+    """Issue 13's target, a step at least 1.5x faster than the authors' at both sizes, from each variant's speed-up
+    over our eager float32 step in this run times the side-by-side ratios of :data:`AUTHORS_RATIO`."""
+    out = [
+        "Target (issue 13): a step at least 1.5x faster than the authors' at both sizes. Their code is not in this "
+        "repository: each variant's speed-up over our eager step in this run, times the ratio by which our eager "
+        "step beat theirs side by side on the issue's machine (192x640: 1.04-1.27, 384x1248: 1.17). The bf16 rows "
+        "are mixed precision, opt-in (`--amp bf16`), fast on CPUs with AVX512-BF16 or AMX:",
+        "",
+    ]
+    for (size, variant), t in best.items():
+        eager = best.get((size, "eager"))
+        if variant == "eager" or eager is None or size not in AUTHORS_RATIO:
+            continue
+        lo, hi = (eager / t * r for r in AUTHORS_RATIO[size])
+        faster = f"{lo:.2f}x" if lo == hi else f"{lo:.2f}-{hi:.2f}x"
+        verdict = "**met**" if lo >= 1.5 else ("met at the upper ratio only" if hi >= 1.5 else "not met")
+        speedup = f"{eager / t:.2f}x our eager step, {faster} the authors'"
+        out.append(f"- {size[0]}x{size[1]}, {variant}: {speedup}: {verdict}")
+    return "\n".join(out) if len(out) > 2 else ""
 
 
 def main(argv: list[str] | None = None) -> int:
