@@ -15,6 +15,23 @@ from filelock import FileLock
 from sne_kornia.engine.host import cpu_name
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+
+#: The authors' RoadSeg-18 measured side by side with ours on the machine of issue 13 (an earlier 2-core VM without
+#: AVX-512; SNE-RGBD forward + backward, theirs given precomputed normals, ours with the SNE inside the model): ours
+#: faster by these ratios, ``(height, width, batch): (lowest, highest, runs)``. Their code is not in the
+#: repository, so the ratios are quoted, not re-measured.
+AUTHORS_RATIO = {(192, 640, 2): (1.04, 1.27, 3), (384, 1248, 1): (1.17, 1.17, 1)}
+
+
+def authors_ratio_text() -> str:
+    """:data:`AUTHORS_RATIO` in words: ``"192x640, batch 2: 1.04-1.27 (3 runs); 384x1248, batch 1: 1.17"``."""
+    parts = []
+    for (h, w, b), (lo, hi, runs) in AUTHORS_RATIO.items():
+        value = f"{lo:.2f}" if lo == hi else f"{lo:.2f}-{hi:.2f}"
+        parts.append(f"{h}x{w}, batch {b}: {value}" + (f" ({runs} runs)" if runs > 1 else ""))
+    return "; ".join(parts)
+
+
 HEADER = "# Benchmarks\n\nEach section is written by the script named in it; re-run it to refresh the numbers.\n"
 
 

@@ -26,7 +26,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
-from _report import write_section  # noqa: E402
+from _report import AUTHORS_RATIO, authors_ratio_text, write_section  # noqa: E402
 
 from sne_kornia.engine.comparison import get_profile, prepare_data, study_datasets  # noqa: E402
 from sne_kornia.engine.comparison.cells import Cell, cell_config  # noqa: E402
@@ -114,7 +114,7 @@ def roadseg_sizes(steps: int, quick: bool) -> str:
 
     sizes = [((192, 640), 2), ((384, 1248), 1)] if not quick else [((64, 224), 2)]
     lines = ["| Size | Batch | Variant | s / step | peak RSS (GiB) |", "|---|---:|---|---:|---:|"]
-    best: dict[tuple[tuple[int, int], str], float] = {}
+    best: dict[tuple[tuple[int, int, int], str], float] = {}
     for (h, w), b in sizes:
         K = torch.tensor([[721.5 * w / 1242, 0, w / 2], [0, 721.5 * h / 375, h / 2], [0, 0, 1]])
         g = torch.Generator().manual_seed(0)
@@ -159,34 +159,29 @@ def roadseg_sizes(steps: int, quick: bool) -> str:
             rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
             lines.append(f"| {h}x{w} | {b} | {variant} | {min(times):.2f} | {rss:.1f} |")
             print(lines[-1], flush=True)
-            best[(h, w), variant] = min(times)
+            best[(h, w, b), variant] = min(times)
     return "\n".join(lines) + "\n\n" + target_lines(best)
 
 
-#: Our eager step against the authors' RoadSeg-18 (SNE-RGBD, forward + backward), measured side by side on the
-#: machine of issue 13: faster by these ratios (three runs at 192x640; one at 384x1248). Their code is not here.
-AUTHORS_RATIO = {(192, 640): (1.04, 1.27), (384, 1248): (1.17, 1.17)}
-
-
-def target_lines(best: dict[tuple[tuple[int, int], str], float]) -> str:
+def target_lines(best: dict[tuple[tuple[int, int, int], str], float]) -> str:
     """Issue 13's target, a step at least 1.5x faster than the authors' at both sizes, from each variant's speed-up
-    over our eager float32 step in this run times the side-by-side ratios of :data:`AUTHORS_RATIO`."""
+    over our eager float32 step in this run times the side-by-side ratios of ``_report.AUTHORS_RATIO``."""
     out = [
         "Target (issue 13): a step at least 1.5x faster than the authors' at both sizes. Their code is not in this "
         "repository: each variant's speed-up over our eager step in this run, times the ratio by which our eager "
-        "step beat theirs side by side on the issue's machine (192x640: 1.04-1.27, 384x1248: 1.17). The bf16 rows "
-        "are mixed precision, opt-in (`--amp bf16`), fast on CPUs with AVX512-BF16 or AMX:",
+        f"step beat theirs side by side on the issue's machine ({authors_ratio_text()}). The bf16 rows are mixed "
+        "precision, opt-in (`--amp bf16`), fast on CPUs with AVX512-BF16 or AMX:",
         "",
     ]
     for (size, variant), t in best.items():
         eager = best.get((size, "eager"))
         if variant == "eager" or eager is None or size not in AUTHORS_RATIO:
             continue
-        lo, hi = (eager / t * r for r in AUTHORS_RATIO[size])
+        lo, hi = (eager / t * r for r in AUTHORS_RATIO[size][:2])
         faster = f"{lo:.2f}x" if lo == hi else f"{lo:.2f}-{hi:.2f}x"
         verdict = "**met**" if lo >= 1.5 else ("met at the upper ratio only" if hi >= 1.5 else "not met")
         speedup = f"{eager / t:.2f}x our eager step, {faster} the authors'"
-        out.append(f"- {size[0]}x{size[1]}, {variant}: {speedup}: {verdict}")
+        out.append(f"- {size[0]}x{size[1]}, batch {size[2]}, {variant}: {speedup}: {verdict}")
     return "\n".join(out) if len(out) > 2 else ""
 
 

@@ -29,13 +29,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-# For scale: the authors' implementation on this class of CPU (figures from the project brief).
-#: The authors' RoadSeg-18 measured side by side with ours on this machine (#13: SNE-RGBD forward + backward;
-#: theirs given precomputed normals, ours with the SNE inside the model): ours faster by these ratios. Their code
-#: is not in the repository, so the ratios are quoted, not re-measured; the 14.1 s / 55.1 s once quoted came from
-#: another, slower machine and do not compare.
-AUTHORS_RATIO = {"192x640, batch 2": "1.04-1.27 (three runs)", "384x1248, batch 1": "1.17"}
-
 
 def _maxrss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
@@ -218,12 +211,14 @@ def report(results: list[dict], total: int, height: int, width: int, repeat: int
         notes.append(f"**Partial run: {len(results)} of {total} cases measured so far.**")
     r = ok.get(("roadseg", "resnet18", "channels_last"))
     if r and not quick:
-        ratios = "; ".join(f"{k}: {v}" for k, v in AUTHORS_RATIO.items())
+        from _report import authors_ratio_text
+
         notes.append(
             f"RoadSeg-18: {r['forward_s']:.2f} s forward / {r['train_s']:.2f} s fwd+bwd here. The authors' "
-            f"implementation is not in this repository; measured side by side with ours on this machine (SNE-RGBD, "
-            f"forward + backward), ours is faster by a ratio of {ratios}. The 14.1 s / 55.1 s quoted for the "
-            "authors' code before came from another, slower machine and are not comparable with the times here."
+            "implementation is not in this repository; measured side by side with ours on the machine of issue 13 "
+            f"(SNE-RGBD, forward + backward), ours is faster by a ratio of {authors_ratio_text()}. The 14.1 s / "
+            "55.1 s quoted for the authors' code before came from another, slower machine and are not comparable "
+            "with the times here."
         )
     body = "\n\n".join(notes) + "\n\n" + table(results) + "\n"
     if write:
