@@ -1,7 +1,8 @@
-"""``sne-kornia predict`` frames/s at 375x1242 on the CPU: RoadSeg-18 and RoadSeg-152 (SNE-RGBD), eager vs ONNX Runtime.
+"""``sne-kornia predict`` frames/s at 375x1242 on the CPU: RoadSeg-18 and RoadSeg-152 (SNE-RGBD), eager (contiguous
+and ``--channels-last``) vs ONNX Runtime.
 
 The whole predict loop is timed (reading the frames, the network, writing the maps), as the command reports it,
-on generated KITTI-layout frames; both runtimes use the same threads. The ONNX export is not in the time.
+on generated KITTI-layout frames; all runtimes use the same threads. The ONNX export is not in the time.
 
     python bench/bench_predict.py                 # 4 frames, RoadSeg-18 and -152
     python bench/bench_predict.py --quick         # 1 frame, RoadSeg-18, at 188x621
@@ -36,12 +37,12 @@ def main(argv: list[str] | None = None) -> int:
     size = (188, 621) if args.quick else (375, 1242)
     depths = (18,) if args.quick else (18, 152)
     frames = 1 if args.quick else args.frames
-    runtimes = ["torch"]
+    runtimes = [("torch", False), ("torch, channels-last", True)]  # (row label, channels_last)
     try:
         import onnx  # noqa: F401
         import onnxruntime  # noqa: F401
 
-        runtimes.append("onnx")
+        runtimes.append(("onnx", None))
     except ImportError:
         print("onnxruntime not installed: the ONNX column is skipped", file=sys.stderr)
     lines = ["| Network | Runtime | frames/s | s / frame |", "|---|---|---:|---:|"]
@@ -54,17 +55,18 @@ def main(argv: list[str] | None = None) -> int:
             name = f"bench-roadseg{depth}"
             model = zoo.create_model("roadseg", setup="sne-rgbd", backbone=f"resnet{depth}")
             zoo.save_pretrained(model, name, card={"input": {"size": list(size)}})
-            for runtime in runtimes:
+            for k, (runtime, channels_last) in enumerate(runtimes):
                 info = predict(
                     name,
                     data,
-                    tmp / f"out-{depth}-{runtime}",
+                    tmp / f"out-{depth}-{k}",
                     split="training",
                     size=size,
                     device="cpu",
                     normals=False,
                     progress=False,
-                    runtime=runtime,
+                    runtime=runtime.split(",")[0],
+                    channels_last=channels_last,
                 )
                 fps = info["frames_per_second"]
                 lines.append(f"| RoadSeg-{depth} SNE-RGBD | {runtime} | {fps:.3f} | {1 / fps:.2f} |")

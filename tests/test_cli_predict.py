@@ -169,6 +169,31 @@ def test_onnx_runtime_gives_the_eager_maps(frames, entry, tmp_path, capsys):
     assert main(args) == 2
 
 
+
+def test_channels_last_runs_the_network_channels_last_with_the_same_maps(frames, entry, tmp_path, capsys):
+    formats = []
+
+    def record(module, args):
+        if isinstance(module, torch.nn.Conv2d):
+            formats.append(args[0].is_contiguous(memory_format=torch.channels_last) and not args[0].is_contiguous())
+
+    hook = torch.nn.modules.module.register_module_forward_pre_hook(record)
+    try:
+        assert main(one_frame(frames, tmp_path / "plain", "--weights", entry)) == 0
+        plain, formats[:] = list(formats), []
+        assert main(one_frame(frames, tmp_path / "cl", "--weights", entry, "--channels-last")) == 0
+    finally:
+        hook.remove()
+    assert plain and not any(plain), "the CPU default stays contiguous"
+    assert formats and all(formats), "--channels-last feeds every convolution channels-last"
+    a = cv2.imread(str(tmp_path / "plain/prob/a.png"), cv2.IMREAD_UNCHANGED).astype(int)
+    b = cv2.imread(str(tmp_path / "cl/prob/a.png"), cv2.IMREAD_UNCHANGED).astype(int)
+    assert np.abs(a - b).max() <= 1  # the same probabilities to 1/255 (another order of the sums)
+    capsys.readouterr()
+    args = one_frame(frames, tmp_path / "x", "--weights", entry, "--runtime", "onnx", "--channels-last")
+    assert main(args) == 2
+    assert "--channels-last" in capsys.readouterr().err
+
 def test_non_finite_logits_stop_predict_naming_the_model(frames, tmp_path, tiny_unet, monkeypatch):
     from sne_kornia.engine import NonFiniteLogitsError
     from sne_kornia.engine.predict import FrameTriples, predict_dataset

@@ -93,6 +93,13 @@ def register(subparsers) -> None:
         help="torch (eager, inference mode) or onnx: exported to OUT/model.onnx and run by ONNX Runtime on the CPU "
         "(needs the onnx extra; default: torch)",
     )
+    p.add_argument(
+        "--channels-last",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="channels-last memory format for the network (default: on CUDA only; on a CPU it helps some CPUs and "
+        "slows others, see docs/benchmarks.md; the torch runtime only)",
+    )
     add_progress(p)
     p.set_defaults(func=run)
 
@@ -130,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
         progress=args.progress,
         runtime=args.runtime,
         depth_saturated=args.depth_saturated,
+        channels_last=args.channels_last,
     )
     if info["depth_saturated"] == "max":
         from sne_kornia.engine.recipes import saturated_note

@@ -163,6 +163,7 @@ def predict_dataset(
     *,
     device: torch.device | str = "cpu",
     amp: str = "off",
+    channels_last: bool | None = None,
     batch_size: int = 1,
     workers: int = 0,
     normals: bool = True,
@@ -174,6 +175,9 @@ def predict_dataset(
 
     Args:
         size: the network input size ``(H, W)``; the maps are written at each frame's size on disk.
+        channels_last: run the network and its inputs in the channels-last memory format; ``None``: on CUDA only.
+            On a CPU it depends on the CPU: RoadSeg-18's forward took 0.88 s against 1.13 s contiguous on a Zen 5,
+            and training steps 1.6-1.8x longer on an older CPU without AVX-512 (docs/benchmarks.md).
         overwrite: write into a folder that holds results already (else a ValueError names one of them).
         progress: a progress bar on a terminal; a plain line about every tenth of the frames otherwise (logs).
         source: what the model is, named in errors (e.g. its checkpoint).
@@ -191,8 +195,11 @@ def predict_dataset(
     device = torch.device(device)
     out = Path(out_dir)
     _check_out_dir(out, overwrite)
+    channels_last = device.type == "cuda" if channels_last is None else bool(channels_last)
+    if channels_last and not isinstance(model, torch.nn.Module):
+        raise ValueError(f"channels_last needs a torch network, not {type(model).__name__} (the onnx runtime)")
     model = model.to(device).eval()
-    if device.type == "cuda" and isinstance(model, torch.nn.Module):
+    if channels_last:
         model = model.to(memory_format=torch.channels_last)
     sne = getattr(model, "sne", None) if normals else None
     loader = DataLoader(_Originals(dataset, size), batch_size=batch_size, num_workers=workers, collate_fn=collate)
@@ -202,7 +209,9 @@ def predict_dataset(
     start = time.perf_counter()
     with torch.inference_mode():
         source = source or f"the model ({type(model).__name__})"
-        frames = _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start, source)
+        frames = _predict_loop(
+            model, loader, out, device, amp, channels_last, sne, folders, total, progress, bar, start, source
+        )
     seconds = time.perf_counter() - start
     return {
         "frames": frames,
@@ -213,13 +222,14 @@ def predict_dataset(
     }
 
 
-def _predict_loop(model, loader, out, device, amp, sne, folders, total, progress, bar, start, source) -> int:
+def _predict_loop(
+    model, loader, out, device, amp, channels_last, sne, folders, total, progress, bar, start, source
+) -> int:
     from sne_kornia.viz import normals_to_rgb
 
     from .evaluate import NonFiniteLogitsError
 
     frames, next_line = 0, 0
-    channels_last = device.type == "cuda"  # faster convolutions on GPUs; on CPUs it depends, so it stays off
     for batch in tqdm(loader, desc="predict", disable=not bar, dynamic_ncols=True):
         inputs = {k: batch[k].to(device) for k in ("rgb", "depth", "camera_matrix")}
         if channels_last:
@@ -303,6 +313,7 @@ def predict(
     progress: bool = True,
     runtime: str = "torch",
     depth_saturated: str | None = None,
+    channels_last: bool | None = None,
 ) -> dict[str, Any]:
     """Predict every frame of a data folder, or of files given one by one, and write the maps under ``out_dir``.
 
@@ -324,6 +335,7 @@ def predict(
         depth_saturated: how 16-bit depth PNGs (KITTI layout, or ``frames``) read the code 65535: ``"invalid"``
             or ``"max"`` (65.535 m, the SNE-RoadSeg authors' reading); default: what the model records
             (:attr:`~sne_kornia.engine.build.InferenceModel.depth_saturated`), else ``"invalid"``.
+        channels_last: see :func:`predict_dataset` (the torch runtime only).
 
     Returns:
         see :func:`predict_dataset`, plus ``"model"``: where the model came from, ``"runtime"``, and
@@ -331,6 +343,8 @@ def predict(
     """
     if runtime not in ("torch", "onnx"):
         raise ValueError(f"runtime must be 'torch' or 'onnx', got {runtime!r}")
+    if runtime == "onnx" and channels_last:
+        raise ValueError("channels_last (--channels-last) applies to the torch runtime, not to --runtime onnx")
     if (input_root is None) == (frames is None):
         raise ValueError("give either a data folder (input_root) or frames=(rgb, depth, calib), not both or neither")
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
@@ -369,6 +383,7 @@ def predict(
         size,
         device=dev,
         amp=loaded.amp,
+        channels_last=channels_last,
         batch_size=batch_size,
         workers=workers,
         normals=normals,
