@@ -169,7 +169,6 @@ def test_onnx_runtime_gives_the_eager_maps(frames, entry, tmp_path, capsys):
     assert main(args) == 2
 
 
-
 def test_channels_last_runs_the_network_channels_last_with_the_same_maps(frames, entry, tmp_path, capsys):
     formats = []
 
@@ -193,6 +192,7 @@ def test_channels_last_runs_the_network_channels_last_with_the_same_maps(frames,
     args = one_frame(frames, tmp_path / "x", "--weights", entry, "--runtime", "onnx", "--channels-last")
     assert main(args) == 2
     assert "--channels-last" in capsys.readouterr().err
+
 
 def test_non_finite_logits_stop_predict_naming_the_model(frames, tmp_path, tiny_unet, monkeypatch):
     from sne_kornia.engine import NonFiniteLogitsError
