@@ -13,7 +13,7 @@ def autocast_for(device: torch.device, amp: str) -> tuple[contextlib.AbstractCon
     """The autocast context for ``amp`` (``auto / bf16 / fp16 / off``) on ``device``, and its dtype.
 
     On CUDA, ``auto`` is bf16 where the GPU supports it, else fp16. On the CPU only an explicit ``bf16`` turns
-    autocast on (convolutions and matrix products in bfloat16, losses and reductions in float32): about 1.9x faster
+    autocast on (convolutions and matrix products in bfloat16, losses and reductions in float32): about 1.8x faster
     RoadSeg-18 training steps on a CPU with AVX512-BF16 (benchmarks.md), slower where the CPU has to emulate it,
     and the scores differ from a float32 run in their last digits. ``auto``, ``fp16`` and ``off`` run float32 on
     the CPU, so a CPU run's numbers change only when asked to.
