@@ -180,3 +180,31 @@ def test_warm_up_compiles_every_kernel_for_the_generators_dtype():
     kernels += (_ground_hits._kernel, _ground_hits._surface_kernel, _tone._kernel)
     for kernel in kernels:
         assert any(str(sig[0]).startswith("array(float32") for sig in kernel.signatures), kernel
+
+
+def test_an_object_of_another_shape_is_refused_naming_it():
+    # Every object shape is cast by a compiled pass; a shape without one is refused, not cast some other way.
+    import dataclasses
+
+    from sne_kornia.synth.geometry import raycast, shadowed
+    from sne_kornia.synth.scene import sample_scene
+
+    class Cone(Box):
+        pass
+
+    class Odd:
+        def __init__(self, obj):
+            self.obj = obj
+            self.shape = Cone(obj.shape.center, obj.shape.size)
+
+        def corners(self):
+            return self.obj.corners()
+
+    scene = sample_scene(np.random.default_rng(0), (48, 160), condition="day")
+    assert scene.boxes
+    odd = dataclasses.replace(scene, boxes=[Odd(scene.boxes[0]), *scene.boxes[1:]])
+    with pytest.raises(TypeError, match="Box, Cylinder, Ball; got Cone"):
+        raycast(odd)
+    hits = raycast(scene)
+    with pytest.raises(TypeError, match="got Cone"):
+        shadowed(odd, hits, np.array([0.3, 0.8, 0.5]) / np.linalg.norm([0.3, 0.8, 0.5]), hits.prim >= 0)

@@ -42,9 +42,18 @@ PRIM_ROAD_LEFT = 5
 PRIM_FIRST_OBJECT = 6
 ROAD_PRIMS = (PRIM_ROAD_RIGHT, PRIM_ROAD_LEFT)
 
-# The compiled pass (synth._hits) that casts each object shape's primary rays; any other shape goes through its
-# own intersect.
+# The compiled pass (synth._hits) that casts each object shape's primary rays; its shadow rays are cast by
+# synth._shadow_hits.
 _COMPILED_HITS = {Box: box_hits, Cylinder: cylinder_hits, Ball: ball_hits}
+
+
+def _hits_of(shape: object):
+    """The compiled primary-ray pass of an object's shape; a shape of another type is refused, naming it."""
+    compiled = _COMPILED_HITS.get(type(shape))
+    if compiled is None:
+        names = ", ".join(t.__name__ for t in _COMPILED_HITS)
+        raise TypeError(f"scene objects must have a shape of type {names}; got {type(shape).__name__}")
+    return compiled
 
 
 @dataclass
@@ -121,21 +130,6 @@ def _gather(a: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.stack([np.compress(keep, a[i]) for i in range(a.shape[0])])
 
 
-def _update(
-    t_best: np.ndarray,
-    prim: np.ndarray,
-    t: np.ndarray,
-    pid: int,
-    normals: np.ndarray | None = None,
-    normal: np.ndarray | None = None,
-) -> None:
-    closer = t < t_best
-    np.copyto(t_best, t, where=closer)
-    np.copyto(prim, np.int16(pid), where=closer)
-    if normals is not None:
-        np.copyto(normals, normal, where=closer[None])
-
-
 def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float32) -> Hits:
     """Cast one ray per pixel through ``scene`` and return the nearest hits.
 
@@ -187,40 +181,23 @@ def raycast(scene: Scene, rays: np.ndarray | None = None, dtype: type = np.float
     corners = [obj.corners() for obj in objects]
     rects = [screen_rect(cam, c) for c in corners]
     nearest = [float(cam.project(c)[1].min()) for c in corners]
+    compiled = [_hits_of(obj.shape) for obj in objects]
     # Nearest objects first, and in each rectangle only the pixels that are not already nearer than the
     # object's nearest corner: a row of buildings then costs little more than its front one.
     for k in sorted(range(len(objects)), key=lambda i: nearest[i]):
         if rects[k] is None:
             continue
         r0, r1, c0, c1 = rects[k]
-        sub_t = t_best[r0:r1, c0:c1]
-        pid = PRIM_FIRST_OBJECT + k
         shape = objects[k].shape
+        farther = None
         if nearest[k] > 0:
-            need = sub_t > nearest[k]
+            need = t_best[r0:r1, c0:c1] > nearest[k]
             count = int(np.count_nonzero(need))
             if count == 0:
                 continue
-            compiled = _COMPILED_HITS.get(type(shape))
-            if compiled is not None:  # the same choice of pixels, the same numbers
-                farther = nearest[k] if count < need.size // 2 else None
-                compiled(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN, farther)
-                continue
-            if count < need.size // 2:
-                rows, cols = np.nonzero(need)
-                t, normal = shape.intersect(o, _gather(d[:, r0:r1, c0:c1], need), t_min=T_MIN)
-                closer = t < sub_t[rows, cols]
-                rr, cc = rows[closer], cols[closer]
-                sub_t[rr, cc] = t[closer]
-                prim[r0 + rr, c0 + cc] = pid
-                normals[:, r0 + rr, c0 + cc] = normal[:, closer]
-                continue
-        compiled = _COMPILED_HITS.get(type(shape))
-        if compiled is not None:
-            compiled(shape, o, d, rects[k], t_best, prim, normals, pid, T_MIN)
-            continue
-        t, normal = shape.intersect(o, d[:, r0:r1, c0:c1], t_min=T_MIN)
-        _update(sub_t, prim[r0:r1, c0:c1], t, pid, normals[:, r0:r1, c0:c1], normal)
+            # Few such pixels: only they are cast (the same pixels and numbers as casting them all).
+            farther = nearest[k] if count < need.size // 2 else None
+        compiled[k](shape, o, d, rects[k], t_best, prim, normals, PRIM_FIRST_OBJECT + k, T_MIN, farther)
 
     depth, points, lateral = surface_geometry(road, d, t_best, prim, o, normals, band)
     semantic = _semantics(scene, objects, rects, prim, lateral)
@@ -292,6 +269,7 @@ def shadowed(scene: Scene, hits: Hits, light_dir: np.ndarray, candidates: np.nda
     for obj in objects:
         if not getattr(obj, "casts_shadow", True):
             continue
+        _hits_of(obj.shape)  # a shape whose shadow rays synth._shadow_hits casts
         corners = obj.corners()
         # Sweep the corners along -L down to the lowest ground the shadow can reach: the shadow volume's
         # bounding points (two rounds, since that ground depends on where the sweep lands).
@@ -308,17 +286,5 @@ def shadowed(scene: Scene, hits: Hits, light_dir: np.ndarray, candidates: np.nda
         lc = corners @ basis.T  # (8, 3) light-space corners
         # Python floats: NumPy float64 scalars would make each comparison convert the float32 arrays first.
         lo, hi = (lc.min(axis=0) - 1e-3).tolist(), (lc.max(axis=0) + 1e-3).tolist()
-        if type(obj.shape) in _COMPILED_HITS:  # the same tests, compiled
-            shadow_hits(obj.shape, ls, origins, candidates, out, rect, lo, hi, L, T_MIN)
-            continue
-        la, lb, lcv = ls[0, r0:r1, c0:c1], ls[1, r0:r1, c0:c1], ls[2, r0:r1, c0:c1]
-        cand = candidates[r0:r1, c0:c1] & ~out[r0:r1, c0:c1]
-        cand &= (la >= lo[0]) & (la <= hi[0]) & (lb >= lo[1]) & (lb <= hi[1]) & (lcv <= hi[2])
-        if not cand.any():
-            continue
-        o = _gather(origins[:, r0:r1, c0:c1], cand)
-        t = obj.shape.intersect(o, L, t_min=T_MIN, with_normals=False)
-        sub = np.zeros(cand.shape, dtype=bool)
-        sub[cand] = np.isfinite(t)
-        out[r0:r1, c0:c1] |= sub
+        shadow_hits(obj.shape, ls, origins, candidates, out, rect, lo, hi, L, T_MIN)
     return out
