@@ -191,3 +191,30 @@ def test_every_network_trains_under_ddp(tmp_path, engine_toys_path):
 
     assert set(scores) == set(zoo.list_models()) - {"tiny_engine_net"}  # the zoo's eleven
     assert all(0.0 <= f <= 1.0 for f in scores.values())
+
+
+def test_cleanup_waits_for_every_rank_unless_an_error_is_on_its_way_out(monkeypatch):
+    # Tearing gloo down while a peer finishes its last collective aborted that peer; on an error, a barrier
+    # would wait for ranks that never come.
+    from sne_kornia.engine import distributed
+
+    calls = []
+    monkeypatch.setattr(distributed, "_active", lambda: True)
+    monkeypatch.setattr(distributed.dist, "barrier", lambda: calls.append("barrier"))
+    monkeypatch.setattr(distributed.dist, "destroy_process_group", lambda: calls.append("destroy"))
+    info = distributed.DistInfo(rank=0, world_size=2, initialised_here=True)
+    try:
+        pass
+    finally:
+        distributed.cleanup_distributed(info)
+    assert calls == ["barrier", "destroy"]
+    calls.clear()
+    with pytest.raises(RuntimeError, match="failed"):
+        try:
+            raise RuntimeError("a step failed")
+        finally:
+            distributed.cleanup_distributed(info)
+    assert calls == ["destroy"]
+    calls.clear()
+    distributed.cleanup_distributed(distributed.DistInfo(world_size=2))  # a group it did not make: left alone
+    assert calls == []

@@ -7,6 +7,7 @@ runs as a single process and the collectives below are no-ops.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -143,6 +144,14 @@ def all_reduce_(tensor: torch.Tensor, op: str = "sum") -> torch.Tensor:
 
 
 def cleanup_distributed(info: DistInfo) -> None:
-    """Leave the process group if :func:`init_distributed` created it."""
+    """Leave the process group if :func:`init_distributed` created it.
+
+    Called from a ``finally`` block: when no exception is on its way out, every rank is waited for first (a
+    barrier). A rank that tore its gloo connections down while a peer was still finishing the last collective
+    made that peer abort (SIGABRT, "terminate called without an active exception"; seen once in the DDP test of
+    every network). On an error it does not wait: the other ranks may never get there.
+    """
     if info.initialised_here and _active():
+        if sys.exc_info()[0] is None:
+            dist.barrier()
         dist.destroy_process_group()
